@@ -1,0 +1,70 @@
+"""Checkpoints: a pytree of arrays plus JSON metadata in one ``.npz``, written atomically.
+
+Leaves are stored under their pytree path (``.nae.lstm.layers[0].weight``); loading needs a template of the
+same structure (built from the saved model config), and every name and shape is checked against it. A write
+goes to a temporary file in the same folder and is renamed into place, so a reader never sees half a file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+
+import jax
+import numpy as np
+
+_META = "__meta__"
+
+
+def _named_leaves(tree) -> dict:
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    return {jax.tree_util.keystr(path): np.asarray(leaf) for path, leaf in leaves}
+
+
+def save(path: str, tree, meta: dict, dtype=None) -> None:
+    """Write ``tree`` and ``meta`` to ``path`` atomically; floating leaves cast to ``dtype`` if given."""
+    arrays = _named_leaves(tree)
+    if dtype is not None:
+        arrays = {k: v.astype(dtype) if np.issubdtype(v.dtype, np.floating) else v for k, v in arrays.items()}
+    arrays[_META] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".npz")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez_compressed(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def read_meta(path: str) -> dict:
+    with np.load(path, allow_pickle=False) as archive:
+        if _META not in archive.files:
+            raise ValueError(f"{path}: not a jaxnae checkpoint (no metadata)")
+        return json.loads(archive[_META].tobytes().decode())
+
+
+def load(path: str, template):
+    """(tree shaped like ``template`` with float32 leaves, meta)."""
+    with np.load(path, allow_pickle=False) as archive:
+        stored = {k: archive[k] for k in archive.files}
+    meta = json.loads(stored.pop(_META).tobytes().decode())
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
+    out = []
+    for key_path, leaf in leaves:
+        name = jax.tree_util.keystr(key_path)
+        if name not in stored:
+            raise ValueError(f"{path}: checkpoint has no array '{name}'")
+        value = stored.pop(name)
+        if value.shape != np.shape(leaf):
+            raise ValueError(f"{path}: array '{name}' has shape {value.shape}, expected {np.shape(leaf)}")
+        out.append(value.astype(np.asarray(leaf).dtype))
+    if stored:
+        raise ValueError(f"{path}: unexpected arrays {sorted(stored)[:5]}")
+    return jax.tree_util.tree_unflatten(treedef, out), meta

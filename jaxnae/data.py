@@ -1,0 +1,199 @@
+"""Loading, validating, padding and splitting recorded throws.
+
+The only module that reads trajectory files. A file is one throw in the layout of the paper's released
+dataset (``origin/trimmed_<Object>_<N>/trimmed_<Object>_<i>.npz``): ``time_step`` (T,) seconds,
+``position`` (T, 3) metres with the **y axis up** (gravity along -y), ``quaternion`` (T, 4) and
+``frame_num`` (T,), all recorded by motion capture at 120 Hz.
+
+Inside jaxnae a batch of throws is one :class:`Trajectories`: arrays ``[batch, time, ...]`` padded to a
+common length with a mask, time in seconds since each throw's first frame. Nothing is truncated away.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import re
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+OBJECTS = ("Bamboo", "Banana", "Bottle", "Gourd", "Green", "Paige")
+FRAME_DT = 1.0 / 120.0  # seconds between mocap frames
+MIN_FRAMES = 12  # the evaluation observes at least 10 frames and predicts at least one more
+GRAVITY = np.array([0.0, -9.81, 0.0])  # m/s², y up
+
+_REQUIRED = {"time_step": 1, "position": 2, "quaternion": 2}
+_WIDTH = {"position": 3, "quaternion": 4}
+
+
+class DataError(ValueError):
+    """A trajectory file that cannot be used; the message names the file and the field."""
+
+
+class RawTrajectory(NamedTuple):
+    """One throw as read from its file (numpy, unpadded)."""
+
+    path: str
+    t: np.ndarray  # [T] float64 seconds, as recorded
+    position: np.ndarray  # [T, 3] float64 metres, y up
+    quaternion: np.ndarray  # [T, 4] float64, component order as recorded
+
+
+class Trajectories(NamedTuple):
+    """A padded batch of throws (a pytree: every field is an array).
+
+    Padded frames repeat the last position and continue the clock at ``FRAME_DT``, so that every
+    array stays finite; ``mask`` tells them apart.
+    """
+
+    t: np.ndarray  # [B, T] seconds since the throw's first frame
+    position: np.ndarray  # [B, T, 3] metres, y up
+    mask: np.ndarray  # [B, T] float32, 1 for recorded frames
+    length: np.ndarray  # [B] int32, number of recorded frames
+
+
+class Dataset(NamedTuple):
+    """Throws of one or more objects, with the names that say where each came from."""
+
+    trajectories: Trajectories
+    names: tuple  # [B] file stems, e.g. "trimmed_Banana_17"
+    objects: tuple  # [B] object names, e.g. "Banana"
+
+
+def load_file(path: str, min_frames: int = MIN_FRAMES) -> RawTrajectory:
+    """Read and validate one npz throw; raise :class:`DataError` naming the file and the field."""
+    try:
+        archive = np.load(path, allow_pickle=False)
+    except Exception as exc:  # unreadable, truncated, not an npz
+        raise DataError(f"{path}: cannot be read as npz ({exc})") from exc
+    with archive:
+        fields = {}
+        for key, ndim in _REQUIRED.items():
+            if key not in archive.files:
+                raise DataError(f"{path}: field '{key}' is missing (has {sorted(archive.files)})")
+            value = np.asarray(archive[key], dtype=np.float64)
+            if value.ndim != ndim or (ndim == 2 and value.shape[1] != _WIDTH[key]):
+                want = "(T,)" if ndim == 1 else f"(T, {_WIDTH[key]})"
+                raise DataError(f"{path}: field '{key}' has shape {value.shape}, expected {want}")
+            fields[key] = value
+    t, position, quaternion = fields["time_step"], fields["position"], fields["quaternion"]
+    n = len(t)
+    for key, value in fields.items():
+        if len(value) != n:
+            raise DataError(f"{path}: field '{key}' has {len(value)} frames but 'time_step' has {n}")
+        bad = np.flatnonzero(~np.all(np.isfinite(value.reshape(n, -1)), axis=1))
+        if bad.size:
+            raise DataError(f"{path}: field '{key}' is not finite at frame {bad[0]} ({bad.size} frames)")
+    if n < min_frames:
+        raise DataError(f"{path}: field 'time_step' has {n} frames, fewer than the {min_frames} needed")
+    steps = np.diff(t)
+    bad = np.flatnonzero(steps <= 0)
+    if bad.size:
+        raise DataError(f"{path}: field 'time_step' does not increase at frame {bad[0] + 1} "
+                        f"({t[bad[0]]!r} then {t[bad[0] + 1]!r})")
+    return RawTrajectory(path=path, t=t, position=position, quaternion=quaternion)
+
+
+def _file_number(path: str) -> int:
+    match = re.search(r"_(\d+)\.npz$", path)
+    return int(match.group(1)) if match else -1
+
+
+def object_files(root: str, object_name: str) -> list:
+    """Files of one object under a dataset root, sorted by their index."""
+    folders = sorted(glob.glob(os.path.join(root, f"trimmed_{object_name}_*")))
+    if not folders:
+        raise DataError(f"{root}: no folder 'trimmed_{object_name}_<N>' (objects here: {available_objects(root)})")
+    files = [f for folder in folders for f in glob.glob(os.path.join(folder, "*.npz"))]
+    return sorted(files, key=lambda f: (_file_number(f), f))
+
+
+def available_objects(root: str) -> list:
+    """Object names present under a dataset root."""
+    names = {re.sub(r"_\d+$", "", os.path.basename(d))[len("trimmed_"):]
+             for d in glob.glob(os.path.join(root, "trimmed_*")) if os.path.isdir(d)}
+    return sorted(names)
+
+
+def load_object(root: str, object_name: str, skip_bad: bool = False) -> tuple:
+    """All throws of one object: ``(list[RawTrajectory], list of skipped (path, reason))``.
+
+    With ``skip_bad`` a bad file is skipped and reported; without it the first bad file raises.
+    """
+    raws, skipped = [], []
+    for path in object_files(root, object_name):
+        try:
+            raws.append(load_file(path))
+        except DataError as exc:
+            if not skip_bad:
+                raise
+            skipped.append((path, str(exc)))
+    if not raws:
+        raise DataError(f"{root}: no usable file for object '{object_name}'")
+    return raws, skipped
+
+
+def pad(raws: Sequence[RawTrajectory], length: int | None = None) -> Trajectories:
+    """Stack throws into a padded batch; ``length`` defaults to the longest throw."""
+    longest = max(len(r.t) for r in raws)
+    length = longest if length is None else length
+    if length < longest:
+        raise ValueError(f"pad length {length} is shorter than the longest throw ({longest} frames)")
+    b = len(raws)
+    t = np.zeros((b, length))
+    position = np.zeros((b, length, 3))
+    mask = np.zeros((b, length), np.float32)
+    lengths = np.zeros(b, np.int32)
+    for i, r in enumerate(raws):
+        n = len(r.t)
+        t[i, :n] = r.t - r.t[0]
+        t[i, n:] = t[i, n - 1] + FRAME_DT * np.arange(1, length - n + 1)
+        position[i, :n] = r.position
+        position[i, n:] = r.position[-1]
+        mask[i, :n] = 1.0
+        lengths[i] = n
+    return Trajectories(t=t.astype(np.float32), position=position.astype(np.float32), mask=mask, length=lengths)
+
+
+def split_indices(n: int, seed: int, val_fraction: float = 0.1) -> tuple:
+    """Seeded, deterministic split of ``n`` throws into (train, validation) index arrays, both sorted."""
+    order = np.random.default_rng(seed).permutation(n)
+    n_val = max(1, int(round(val_fraction * n)))
+    return np.sort(order[n_val:]), np.sort(order[:n_val])
+
+
+def load_dataset(root: str, objects: Sequence[str], split: str = "all", seed: int = 0,
+                 val_fraction: float = 0.1, skip_bad: bool = False, length: int | None = None) -> tuple:
+    """Load objects and pick a split ("all", "train" or "val", 90/10 per object by ``seed``).
+
+    Returns ``(Dataset, skipped)`` where ``skipped`` lists the ``(path, reason)`` of bad files.
+    The split is made per object over its sorted file list, so it does not depend on which other
+    objects are loaded.
+    """
+    if not os.path.isdir(root):
+        raise DataError(f"{root}: dataset folder does not exist")
+    if split not in ("all", "train", "val"):
+        raise ValueError(f"split must be 'all', 'train' or 'val', not {split!r}")
+    chosen, skipped_all = [], []
+    for name in objects:
+        raws, skipped = load_object(root, name, skip_bad=skip_bad)
+        skipped_all += skipped
+        if split != "all":
+            train, val = split_indices(len(raws), seed, val_fraction)
+            raws = [raws[i] for i in (train if split == "train" else val)]
+        chosen += [(r, name) for r in raws]
+    raws = [r for r, _ in chosen]
+    dataset = Dataset(
+        trajectories=pad(raws, length),
+        names=tuple(os.path.splitext(os.path.basename(r.path))[0] for r in raws),
+        objects=tuple(name for _, name in chosen),
+    )
+    return dataset, skipped_all
+
+
+def select(dataset: Dataset, index: np.ndarray) -> Dataset:
+    """The throws of ``dataset`` at ``index`` (an integer array)."""
+    index = np.asarray(index)
+    trajectories = Trajectories(*(np.asarray(x)[index] for x in dataset.trajectories))
+    return Dataset(trajectories, tuple(dataset.names[i] for i in index), tuple(dataset.objects[i] for i in index))

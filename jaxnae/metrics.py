@@ -1,0 +1,72 @@
+"""Leading Time (Kim et al. 2012, the paper's Table I) and goal error against frames to the goal.
+
+Protocol, the same for every method. A throw has frames 0..T-1; its goal g is the position of frame T-1, at
+time t_g. For every k from ``FIRST_SPLIT`` (9) to T-2 a method observes frames 0..k only and predicts the
+position at t_g, ĝ_k. Then
+
+- Leading Time (first hit) = t_g - t_k for the smallest k with ‖ĝ_k - g‖ ≤ 1 cm, 0 if there is none;
+- Leading Time (stay) = t_g - t_k for the smallest k from which ‖ĝ_j - g‖ ≤ 1 cm for every j ≥ k.
+
+Goal predictions are arrays [T, 3] per throw (row k = ĝ_k, NaN where k is outside 9..T-2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+FIRST_SPLIT = 9
+TOLERANCE = 0.01  # m
+
+
+def split_range(length: int) -> np.ndarray:
+    """Frames k at which a prediction is made for a throw of ``length`` frames."""
+    return np.arange(FIRST_SPLIT, length - 1)
+
+
+def goal_errors(goal_pred, position, length: int) -> np.ndarray:
+    """‖ĝ_k - g‖ in metres for k = 9..T-2: [T-10]."""
+    ks = split_range(length)
+    goal = np.asarray(position)[length - 1]
+    return np.linalg.norm(np.asarray(goal_pred)[ks] - goal, axis=-1)
+
+
+def leading_times(goal_pred, t, position, length: int, tolerance: float = TOLERANCE) -> tuple:
+    """(first-hit, stay) Leading Times in seconds for one throw."""
+    ks = split_range(length)
+    err = goal_errors(goal_pred, position, length)
+    if np.any(~np.isfinite(err)):
+        raise ValueError(f"goal prediction is not finite at frame {ks[~np.isfinite(err)][0]}")
+    t = np.asarray(t, np.float64)
+    t_goal = t[length - 1]
+    within = err <= tolerance
+    first = t_goal - t[ks[np.argmax(within)]] if within.any() else 0.0
+    # the stay run is the longest all-within suffix
+    outside = np.flatnonzero(~within)
+    if outside.size == 0:
+        stay = t_goal - t[ks[0]]
+    elif outside[-1] == len(ks) - 1:
+        stay = 0.0
+    else:
+        stay = t_goal - t[ks[outside[-1] + 1]]
+    return float(first), float(stay)
+
+
+def summary(values) -> dict:
+    values = np.asarray(values, np.float64)
+    return {"mean": float(values.mean()), "std": float(values.std()), "n": int(values.size)}
+
+
+def error_by_frames_to_goal(goal_preds, trajectories, max_frames: int = 120) -> np.ndarray:
+    """Goal error against frames remaining to the goal, per throw: [B, max_frames] (NaN where undefined).
+
+    Column f holds ‖ĝ_k - g‖ for k = T-1-f (f frames before the goal), the x axis of the paper's Fig. 7/8.
+    """
+    out = np.full((len(goal_preds), max_frames + 1), np.nan)
+    for i, pred in enumerate(goal_preds):
+        n = int(trajectories.length[i])
+        ks = split_range(n)
+        err = goal_errors(pred, trajectories.position[i], n)
+        frames = n - 1 - ks
+        keep = frames <= max_frames
+        out[i, frames[keep]] = err[keep]
+    return out

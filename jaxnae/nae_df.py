@@ -1,0 +1,128 @@
+"""NAE-DF: NAE as the measurement model of a differentiable Kalman filter (the paper's Sec. III-B, Fig. 2, 4).
+
+State x = (p, v, a) ∈ R⁹, SI units, y up.
+
+- Prediction (paper eq. 4-5): x̄_t = A(Δt_t) x_{t-1}, Σ̄_t = A Σ_{t-1} Aᵀ + Q, with A the constant-acceleration
+  matrix built from the actual time stamps and Q diagonal (fixed or learned).
+- Measurement (eq. 6-8): z_t = NAE's acceleration estimate for frame t, C = [0 0 I], noise R_t = L_t L_tᵀ from
+  a small head on the LSTM output (L_t lower triangular with a positive diagonal, so R_t is positive definite by
+  construction). Covariances are updated in Joseph form.
+- How the mocap positions enter (the paper leaves it open): while frames arrive, the measured position is fused
+  too, with a small fixed noise ``position_std`` (C = [I 0 0]); once prediction starts, only NAE's acceleration
+  is measured. So the filter tracks position and velocity from the data and the network supplies the part of
+  the physics (drag, lift, tumbling) that no linear model has.
+
+The NAE inside is run exactly as in :mod:`jaxnae.nae` (teacher forced on the causal states while observing,
+free running afterwards); the filter reads its acceleration and hidden state.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxnae import kalman, nae
+
+_POS = jnp.concatenate([jnp.eye(3), jnp.zeros((3, 6))], axis=1)  # [3, 9]
+_ACC = jnp.concatenate([jnp.zeros((3, 6)), jnp.eye(3)], axis=1)  # [3, 9]
+_POS_ACC = jnp.concatenate([_POS, _ACC], axis=0)  # [6, 9]
+_TRIL = jnp.tril_indices(3)
+
+
+class FilterConfig(NamedTuple):
+    """Fixed (not learned) parts of the filter; static under jit."""
+
+    position_std: float = 1e-3  # m, mocap position noise while observing
+    min_accel_std: float = 0.05  # m/s², floor of √R_t's diagonal
+    init_std: tuple = (1e-3, 3.0, 10.0)  # m, m/s, m/s²: prior std of (p, v, a) at the first frame
+    learn_q: bool = True
+
+
+class NAEDFParams(NamedTuple):
+    nae: nae.NAEParams
+    noise_head: nae.Dense  # [width] -> [6], the lower triangle of L_t (diagonal through softplus)
+    log_q: jax.Array  # [9] log of Q's diagonal (per step variance; m², m²/s², m²/s⁴)
+
+
+def init(key, nae_params: nae.NAEParams, q_std=(1e-4, 1e-3, 0.3), r_std: float = 1.0) -> NAEDFParams:
+    width = nae_params.decoder.weight.shape[0]
+    head = nae.init_dense(key, width, 6)
+    # start near R = r_std² I
+    diag_bias = jnp.log(jnp.expm1(jnp.asarray(r_std)))
+    bias = jnp.zeros(6).at[jnp.array([0, 2, 5])].set(diag_bias)
+    head = nae.Dense(0.01 * head.weight, bias)
+    q = jnp.repeat(jnp.asarray(q_std, jnp.float32), 3) ** 2
+    return NAEDFParams(nae_params, head, jnp.log(q))
+
+
+def measurement_noise(params: NAEDFParams, config: FilterConfig, hidden):
+    """R_t: [width] LSTM output -> [3, 3] positive definite, (m/s²)²."""
+    raw = nae.dense(params.noise_head, hidden)
+    low = jnp.zeros((3, 3), raw.dtype).at[_TRIL].set(raw)
+    diag = jax.nn.softplus(jnp.diagonal(low)) + config.min_accel_std
+    low = low.at[jnp.diag_indices(3)].set(diag)
+    return low @ low.T
+
+
+def process_noise(params: NAEDFParams, config: FilterConfig):
+    log_q = params.log_q if config.learn_q else jax.lax.stop_gradient(params.log_q)
+    return jnp.diag(jnp.exp(log_q))
+
+
+def initial_belief(config: FilterConfig, state0) -> kalman.Gaussian:
+    std = jnp.repeat(jnp.asarray(config.init_std, state0.dtype), 3)
+    return kalman.Gaussian(state0, jnp.diag(std**2))
+
+
+def _filter_step(params: NAEDFParams, config: FilterConfig, belief, dt, acceleration, hidden, position, observed):
+    """Predict over dt, then fuse NAE's acceleration and, if ``observed``, the measured position."""
+    belief = kalman.predict(belief, kalman.constant_acceleration_transition(dt), process_noise(params, config))
+    r_acc = measurement_noise(params, config, hidden)
+    acc_only, _ = kalman.update(belief, acceleration, _ACC, r_acc)
+    r_joint = jax.scipy.linalg.block_diag(config.position_std**2 * jnp.eye(3, dtype=r_acc.dtype), r_acc)
+    both, _ = kalman.update(belief, jnp.concatenate([position, acceleration]), _POS_ACC, r_joint)
+    return jax.tree.map(lambda a, b: jnp.where(observed, a, b), both, acc_only)
+
+
+def filter_observed(params: NAEDFParams, config: FilterConfig, states, positions, dts, forced: nae.Rollout):
+    """Filtered beliefs for every frame, as if frames 0..T-1 were all observed.
+
+    states: [T, 9] causal states; positions: [T, 3] measured (m); dts: [T] (dts[i] = t_{i+1} - t_i);
+    forced: NAE's teacher-forced rollout. Returns a Gaussian with mean [T, 9], cov [T, 9, 9]; row i is the
+    belief after fusing frame i.
+    """
+    first = initial_belief(config, states[0])
+
+    def body(belief, inputs):
+        dt, acc, hidden, position = inputs
+        belief = _filter_step(params, config, belief, dt, acc, hidden, position, True)
+        return belief, belief
+
+    inputs = (dts[:-1], forced.state[:-1, 6:9], forced.hidden[:-1], positions[1:])
+    _, rest = jax.lax.scan(body, first, inputs)
+    return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, rest)
+
+
+def predict_from(params: NAEDFParams, config: FilterConfig, filtered: kalman.Gaussian, forced: nae.Rollout, k, dts,
+                 steps: int | None = None) -> kalman.Gaussian:
+    """Beliefs for frames k+1, k+2, … after observing frames 0..k (NAE free running, acceleration fused only).
+
+    filtered: :func:`filter_observed`'s beliefs (row k is used). dts: [N] (dts[i] the step from frame i to
+    i + 1, clamped past its end); ``steps`` rows, default N - 1. Returns mean [steps, 9], cov [steps, 9, 9];
+    row j is frame k + 1 + j.
+    """
+    n = dts.shape[0]
+    steps = n - 1 if steps is None else steps
+    step_dts = jnp.take(dts, jnp.clip(k + jnp.arange(steps), 0, n - 1))  # dt into frame k+1+j
+    run = nae.rollout_from(params.nae, forced, k, dts, steps)
+
+    def body(belief, inputs):
+        dt, acc, hidden = inputs
+        belief = _filter_step(params, config, belief, dt, acc, hidden, jnp.zeros(3, dts.dtype), False)
+        return belief, belief
+
+    start = jax.tree.map(lambda x: x[k], filtered)
+    _, beliefs = jax.lax.scan(body, start, (step_dts, run.state[:, 6:9], run.hidden))
+    return beliefs

@@ -1,0 +1,157 @@
+"""Every motion predictor behind one interface, so evaluation, online use and catching treat them alike.
+
+A predictor is built from a model and its parameters; what evaluation needs from it is
+``goal_predictions(t, position, mask, length) -> [T, 3]`` for one throw (row k: the position predicted
+for the time of the last frame, having observed frames 0..k; NaN outside k = 9..T-2), vmapped over a batch.
+Library users call :func:`nae_trajectory` / :func:`nae_df_trajectory`: observed frames in, the predicted
+future states (and for NAE-DF their covariance) out.
+
+Units: seconds, metres, y up.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxnae import baselines, kalman, nae, nae_df, states
+from jaxnae.data import FRAME_DT
+from jaxnae.metrics import FIRST_SPLIT
+
+MODELS = ("nae", "nae_df")
+
+
+class ModelConfig(NamedTuple):
+    """Architecture of a learned predictor (saved with every checkpoint)."""
+
+    model: str = "nae_df"  # "nae" or "nae_df"
+    width: int = 128  # encoder output = LSTM width
+    layers: int = 2
+    causal_window: int = states.CAUSAL_WINDOW
+    filter: nae_df.FilterConfig = nae_df.FilterConfig()
+
+
+class Predictor(NamedTuple):
+    name: str
+    goal_predictions: Callable  # (t [T], position [T, 3], mask [T], length []) -> [T, 3]
+
+
+def init_params(config: ModelConfig, key, norm: nae.Normalizer):
+    if config.model not in MODELS:
+        raise ValueError(f"model must be one of {MODELS}, not {config.model!r}")
+    k_nae, k_df = jax.random.split(key)
+    params = nae.init(k_nae, norm, config.width, config.layers)
+    return params if config.model == "nae" else nae_df.init(k_df, params)
+
+
+def inner_nae(params) -> nae.NAEParams:
+    return params.nae if isinstance(params, nae_df.NAEDFParams) else params
+
+
+def time_steps(t, length=None):
+    """dts [T]: dts[i] = t_{i+1} - t_i; the last (and, given ``length``, every padded) step is one frame."""
+    dts = jnp.concatenate([jnp.diff(t), jnp.full((1,), FRAME_DT, t.dtype)])
+    if length is not None:
+        dts = jnp.where(jnp.arange(t.shape[0]) < length - 1, dts, FRAME_DT)
+    return dts
+
+
+def _goal_row(length, k):
+    return jnp.clip(length - 2 - k, 0)
+
+
+def _valid_splits(n, length):
+    ks = jnp.arange(n)
+    return ks, (ks >= FIRST_SPLIT) & (ks <= length - 2)
+
+
+def nae_goal_predictions(params: nae.NAEParams, config: ModelConfig, t, position, mask, length):
+    """NAE's ĝ_k for every k of one throw: [T, 3]."""
+    inputs = states.causal_states(t, position, mask, config.causal_window)
+    dts = time_steps(t, length)
+    forced = nae.teacher_forced(params, inputs, dts)
+    ks, valid = _valid_splits(t.shape[0], length)
+    goal = jax.vmap(lambda k: nae.rollout_from(params, forced, k, dts).state[_goal_row(length, k), :3])(ks)
+    return jnp.where(valid[:, None], goal, jnp.nan)
+
+
+def nae_df_goal_beliefs(params: nae_df.NAEDFParams, config: ModelConfig, t, position, mask, length):
+    """NAE-DF's belief about the goal frame's state for every k of one throw: Gaussian [T, 9], [T, 9, 9]."""
+    inputs = states.causal_states(t, position, mask, config.causal_window)
+    dts = time_steps(t, length)
+    forced = nae.teacher_forced(params.nae, inputs, dts)
+    filtered = nae_df.filter_observed(params, config.filter, inputs, position, dts, forced)
+    ks, valid = _valid_splits(t.shape[0], length)
+
+    def at(k):
+        beliefs = nae_df.predict_from(params, config.filter, filtered, forced, k, dts)
+        return jax.tree.map(lambda x: x[_goal_row(length, k)], beliefs)
+
+    goal = jax.vmap(at)(ks)
+    return kalman.Gaussian(jnp.where(valid[:, None], goal.mean, jnp.nan),
+                           jnp.where(valid[:, None, None], goal.cov, jnp.nan))
+
+
+def nae_df_goal_predictions(params, config, t, position, mask, length):
+    return nae_df_goal_beliefs(params, config, t, position, mask, length).mean[:, :3]
+
+
+def _last_observed(mask):
+    return jnp.maximum(jnp.sum(mask).astype(jnp.int32) - 1, 0)
+
+
+def _future_dts(t, k, dt):
+    """Steps of the observed frames up to k, then ``dt`` for ever (clamped)."""
+    return jnp.where(jnp.arange(t.shape[0]) < k, time_steps(t), dt)
+
+
+def nae_trajectory(params: nae.NAEParams, config: ModelConfig, t, position, mask, horizon: int, dt: float = FRAME_DT):
+    """Predicted future states after the last observed frame: [horizon, 9] (SI, y up), one every ``dt``.
+
+    t [T] s, position [T, 3] m, mask [T] (observed frames first, then padding).
+    """
+    k = _last_observed(mask)
+    inputs = states.causal_states(t, position, mask, config.causal_window)
+    dts = _future_dts(t, k, dt)
+    forced = nae.teacher_forced(params, inputs, dts)
+    return nae.rollout_from(params, forced, k, dts, horizon).state
+
+
+def nae_df_trajectory(params: nae_df.NAEDFParams, config: ModelConfig, t, position, mask, horizon: int,
+                      dt: float = FRAME_DT) -> kalman.Gaussian:
+    """NAE-DF's future beliefs after the last observed frame: mean [horizon, 9], cov [horizon, 9, 9]."""
+    k = _last_observed(mask)
+    inputs = states.causal_states(t, position, mask, config.causal_window)
+    dts = _future_dts(t, k, dt)
+    forced = nae.teacher_forced(params.nae, inputs, dts)
+    filtered = nae_df.filter_observed(params, config.filter, inputs, position, dts, forced)  # rows > k unused
+    return nae_df.predict_from(params, config.filter, filtered, forced, k, dts, horizon)
+
+
+def newton(window: int) -> Predictor:
+    name = "newton" if window == 2 else f"newton_ls{window}"
+    return Predictor(name, lambda t, p, m, n: baselines.newton_goal_predictions(t, p, m, n, window))
+
+
+def learned(name: str, params, config: ModelConfig) -> Predictor:
+    if config.model == "nae":
+        return Predictor(name, lambda t, p, m, n: nae_goal_predictions(params, config, t, p, m, n))
+    return Predictor(name, lambda t, p, m, n: nae_df_goal_predictions(params, config, t, p, m, n))
+
+
+def batch_goal_predictions(predictor: Predictor, trajectories, chunk: int = 8):
+    """ĝ for a :class:`jaxnae.data.Trajectories` batch: [B, T, 3] numpy, computed ``chunk`` throws at a time."""
+    import numpy as np
+
+    fn = jax.jit(jax.vmap(predictor.goal_predictions))
+    b = len(trajectories.length)
+    out = []
+    for start in range(0, b, chunk):
+        part = [np.asarray(x)[start:start + chunk] for x in trajectories]
+        n = len(part[3])
+        if n < chunk:  # keep one compiled shape
+            part = [np.concatenate([x, np.repeat(x[-1:], chunk - n, axis=0)]) for x in part]
+        out.append(np.asarray(fn(*part))[:n])
+    return np.concatenate(out)

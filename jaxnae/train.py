@@ -1,0 +1,391 @@
+"""Training of NAE and NAE-DF: ``python -m jaxnae.train --data DIR --object Banana --model nae_df --out runs/NAME``.
+
+``make_train(config, data)`` builds everything a run needs and returns pure functions (PureJaxRL style):
+``init(key) -> TrainState`` and ``epoch(state) -> (state, metrics)``, where one epoch is a single jitted
+``lax.scan`` over minibatches, the loss vmapped over throws and augmentation drawn inside the step. The key of
+epoch e is ``fold_in(seed key, e)``, so a run resumed from its last checkpoint ends with the same parameters
+as one that was never interrupted.
+
+Written to ``--out``: ``metrics.jsonl`` (one line per epoch), ``last.npz`` (everything needed to resume),
+``best.npz`` (parameters with the best validation Leading Time) and ``config.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnae import augment, checkpoint, data, losses, metrics, nae, nae_df, optim, predictors, states
+
+DATA_HELP = ("the paper's dataset folder, e.g. ../shared/data/nae_paper_dataset/origin (the released data of Yu et "
+             "al., redistributed by github.com/Ngochuy2137/nae_dynamic, data/nae_paper_dataset/origin)")
+
+
+class Config(NamedTuple):
+    """Everything a training run depends on (saved as config.json and inside every checkpoint)."""
+
+    data: str | None = None  # dataset root (folders trimmed_<Object>_<N>); None: simulated throws
+    object: str = "Banana"
+    model: str = "nae_df"  # "nae" or "nae_df"
+    out: str = "runs/default"
+    epochs: int = 300
+    batch_size: int = 32
+    lr: float = 1e-3
+    end_lr_ratio: float = 0.05
+    warmup_epochs: int = 5
+    weight_decay: float = 1e-4
+    clip_norm: float = 1.0
+    width: int = 128
+    layers: int = 2
+    splits: int = 4  # free-running starts per throw and step (L2, L4)
+    w_teacher: float = 1.0
+    w_free: float = 1.0
+    w_recon: float = 0.1
+    w_filter: float = 0.01  # used by nae_df only
+    l4: str = "nll"  # "nll" or "paper"
+    gamma: float = 1.0
+    scale_position: float = 0.02  # m
+    scale_velocity: float = 0.2  # m/s
+    scale_acceleration: float = 2.0  # m/s²
+    max_angle: float = math.pi  # rad, augmentation rotation about y
+    shift_xz: float = 0.5  # m
+    shift_y: float = 0.1  # m
+    position_std: float = 1e-3  # m, NAE-DF's measured position noise
+    learn_q: bool = True
+    seed: int = 0
+    split_seed: int = 0
+    val_fraction: float = 0.1
+    eval_every: int = 10  # epochs between validation Leading Time evaluations
+    init_from: str = ""  # a checkpoint whose NAE weights start this run (e.g. NAE for NAE-DF)
+    skip_bad: bool = False
+    sim_throws: int = 512  # simulated throws when --data is not given
+
+
+class TrainState(NamedTuple):
+    params: object
+    opt_state: object
+    epoch: jax.Array  # [] int32, epochs completed
+    key: jax.Array  # the run's base key
+
+
+class TrainData(NamedTuple):
+    """Training throws prepared once (device arrays)."""
+
+    inputs: jax.Array  # [N, T, 9] causal states
+    targets: jax.Array  # [N, T, 9] centred states
+    position: jax.Array  # [N, T, 3] m
+    dts: jax.Array  # [N, T] s
+    mask: jax.Array  # [N, T]
+    length: jax.Array  # [N]
+
+
+def model_config(config: Config) -> predictors.ModelConfig:
+    return predictors.ModelConfig(model=config.model, width=config.width, layers=config.layers,
+                                  filter=nae_df.FilterConfig(position_std=config.position_std, learn_q=config.learn_q))
+
+
+def loss_config(config: Config) -> losses.LossConfig:
+    return losses.LossConfig(w_teacher=config.w_teacher, w_free=config.w_free, w_recon=config.w_recon,
+                             w_filter=config.w_filter if config.model == "nae_df" else 0.0,
+                             scale=(config.scale_position, config.scale_velocity, config.scale_acceleration),
+                             splits=config.splits, l4=config.l4, gamma=config.gamma)
+
+
+def augment_config(config: Config) -> augment.AugmentConfig:
+    return augment.AugmentConfig(max_angle=config.max_angle, max_shift_xz=config.shift_xz, max_shift_y=config.shift_y)
+
+
+def prepare(trajectories: data.Trajectories, causal_window: int = states.CAUSAL_WINDOW) -> TrainData:
+    inputs, targets = states.batch_states(trajectories, causal_window)
+    t = jnp.asarray(trajectories.t)
+    length = jnp.asarray(trajectories.length)
+    dts = jax.vmap(predictors.time_steps)(t, length)
+    return TrainData(inputs, targets, jnp.asarray(trajectories.position), dts, jnp.asarray(trajectories.mask), length)
+
+
+def pivot_of(train: TrainData):
+    """Horizontal centre of the training positions: the vertical axis augmentation rotates about."""
+    w = train.mask[..., None]
+    centre = jnp.sum(train.position * w, axis=(0, 1)) / jnp.sum(w)
+    return centre.at[1].set(0.0)
+
+
+def normalizer_of(train: TrainData, aug: augment.AugmentConfig, key, draws: int = 8) -> nae.Normalizer:
+    """Mean and std of the input states under the augmentation the model will see."""
+    pivot = pivot_of(train)
+
+    def one(k):
+        rot, shift = augment.sample(k, aug)
+        return augment.transform_states(train.inputs, rot, pivot, shift)
+
+    x = jax.vmap(one)(jax.random.split(key, draws))
+    w = jnp.broadcast_to(train.mask[None, ..., None], x.shape[:-1] + (1,))
+    mean = jnp.sum(x * w, axis=(0, 1, 2)) / jnp.sum(w)
+    std = jnp.sqrt(jnp.sum((x - mean) ** 2 * w, axis=(0, 1, 2)) / jnp.sum(w))
+    return nae.Normalizer(mean, jnp.maximum(std, 1e-3))
+
+
+def _split_norm(params):
+    """(params with the normaliser removed, normaliser): the normaliser is data, never updated."""
+    if isinstance(params, nae_df.NAEDFParams):
+        return params._replace(nae=params.nae._replace(norm=None)), params.nae.norm
+    return params._replace(norm=None), params.norm
+
+
+def _join_norm(trainable, norm):
+    if isinstance(trainable, nae_df.NAEDFParams):
+        return trainable._replace(nae=trainable.nae._replace(norm=norm))
+    return trainable._replace(norm=norm)
+
+
+def steps_per_epoch(config: Config, n: int) -> int:
+    return max(1, n // min(config.batch_size, n))
+
+
+def make_optimizer(config: Config, n_train: int) -> optim.GradientTransformation:
+    steps = steps_per_epoch(config, n_train)
+    warmup = config.warmup_epochs * steps
+    schedule = optim.warmup_cosine_schedule(config.lr, warmup, max(1, config.epochs * steps - warmup),
+                                            end_value=config.lr * config.end_lr_ratio)
+    return optim.chain(optim.clip_by_global_norm(config.clip_norm),
+                       optim.adamw(schedule, weight_decay=config.weight_decay))
+
+
+def make_train(config: Config, train: TrainData):
+    """(init, epoch) for this config and training data; both pure, epoch jitted."""
+    mconf, lconf, aconf = model_config(config), loss_config(config), augment_config(config)
+    n = int(train.inputs.shape[0])
+    batch = min(config.batch_size, n)
+    n_batches = steps_per_epoch(config, n)
+    pivot = pivot_of(train)
+    opt = make_optimizer(config, n)
+
+    def throw_loss(params, idx, key):
+        k_aug, k_split = jax.random.split(key)
+        rot, shift = augment.sample(k_aug, aconf)
+        throw = losses.Throw(
+            inputs=augment.transform_states(train.inputs[idx], rot, pivot, shift),
+            targets=augment.transform_states(train.targets[idx], rot, pivot, shift),
+            position=augment.transform_positions(train.position[idx], rot, pivot, shift),
+            dts=train.dts[idx], mask=train.mask[idx], length=train.length[idx])
+        if config.model == "nae":
+            terms, _, _ = losses.nae_terms(params, lconf, throw, k_split)
+        else:
+            terms = losses.nae_df_terms(params, lconf, mconf.filter, throw, k_split)
+        return losses.total(lconf, terms), terms
+
+    def batch_loss(trainable, norm, idx, key):
+        params = _join_norm(trainable, norm)
+        loss, terms = jax.vmap(throw_loss, in_axes=(None, 0, 0))(params, idx, jax.random.split(key, idx.shape[0]))
+        return jnp.mean(loss), jax.tree.map(jnp.mean, terms)
+
+    def init(key) -> TrainState:
+        k_norm, k_params = jax.random.split(jax.random.fold_in(key, 2**31 - 1))
+        params = predictors.init_params(mconf, k_params, normalizer_of(train, aconf, k_norm))
+        trainable, _ = _split_norm(params)
+        return TrainState(params, opt.init(trainable), jnp.zeros((), jnp.int32), key)
+
+    def epoch(state: TrainState):
+        key = jax.random.fold_in(state.key, state.epoch)
+        k_perm, k_steps = jax.random.split(key)
+        order = jax.random.permutation(k_perm, n)[: n_batches * batch].reshape(n_batches, batch)
+        trainable, norm = _split_norm(state.params)
+
+        def step(carry, inputs):
+            trainable, opt_state = carry
+            idx, k = inputs
+            (loss, terms), grads = jax.value_and_grad(batch_loss, has_aux=True)(trainable, norm, idx, k)
+            updates, opt_state = opt.update(grads, opt_state, trainable)
+            return (optim.apply_updates(trainable, updates), opt_state), (loss, terms, optim.global_norm(grads))
+
+        (trainable, opt_state), (loss, terms, gnorm) = jax.lax.scan(
+            step, (trainable, state.opt_state), (order, jax.random.split(k_steps, n_batches)))
+        out = {"loss": jnp.mean(loss), "grad_norm": jnp.mean(gnorm), **jax.tree.map(jnp.mean, terms)}
+        return TrainState(_join_norm(trainable, norm), opt_state, state.epoch + 1, state.key), out
+
+    return init, jax.jit(epoch)
+
+
+def validation_leading_time(params, mconf: predictors.ModelConfig, val: data.Trajectories) -> dict:
+    """Mean first-hit and stay Leading Times (s) of ``params`` on validation throws."""
+    preds = predictors.batch_goal_predictions(predictors.learned(mconf.model, params, mconf), val)
+    lts = np.array([metrics.leading_times(preds[i], val.t[i], val.position[i], int(val.length[i]))
+                    for i in range(len(preds))])
+    return {"val_leading_time_s": float(lts[:, 0].mean()), "val_leading_time_stay_s": float(lts[:, 1].mean())}
+
+
+def _meta(config: Config, epoch: int, extra: dict | None = None) -> dict:
+    return {"config": config._asdict(), "model_config": _model_config_dict(model_config(config)),
+            "epoch": int(epoch), **(extra or {})}
+
+
+def _model_config_dict(mconf: predictors.ModelConfig) -> dict:
+    d = mconf._asdict()
+    d["filter"] = mconf.filter._asdict()
+    return d
+
+
+def model_config_from_dict(d: dict) -> predictors.ModelConfig:
+    f = dict(d["filter"])
+    f["init_std"] = tuple(f["init_std"])
+    return predictors.ModelConfig(**{**d, "filter": nae_df.FilterConfig(**f)})
+
+
+def params_template(mconf: predictors.ModelConfig):
+    norm = nae.Normalizer(jnp.zeros(9), jnp.ones(9))
+    return predictors.init_params(mconf, jax.random.PRNGKey(0), norm)
+
+
+def load_params(path: str):
+    """(params, ModelConfig, meta) of a checkpoint (``best.npz`` or ``last.npz``)."""
+    meta = checkpoint.read_meta(path)
+    mconf = model_config_from_dict(meta["model_config"])
+    template = {"params": params_template(mconf)}
+    if meta.get("kind") == "train_state":
+        config = Config(**meta["config"])
+        trainable, _ = _split_norm(template["params"])
+        template.update(opt_state=make_optimizer(config, meta["n_train"]).init(trainable),
+                        epoch=np.zeros((), np.int32), key=np.zeros(jax.random.PRNGKey(0).shape, np.uint32))
+    tree, meta = checkpoint.load(path, template)
+    return jax.tree.map(jnp.asarray, tree["params"]), mconf, meta
+
+
+def _load_train_state(path: str, config: Config, init_state: TrainState) -> tuple:
+    tree, meta = checkpoint.load(path, init_state._asdict())
+    return TrainState(**jax.tree.map(jnp.asarray, tree)), meta
+
+
+def _warm_start(params, path: str):
+    """Copy the NAE weights of the checkpoint at ``path`` into ``params`` (its normaliser too)."""
+    source, _, _ = load_params(path)
+    src_nae = predictors.inner_nae(source)
+    if isinstance(params, nae_df.NAEDFParams):
+        return params._replace(nae=src_nae)
+    return src_nae
+
+
+def load_training_data(config: Config):
+    """(train Dataset, val Dataset, skipped files) for the config's object."""
+    root = config.data
+    if root is None:
+        from sims import throws  # the simulator is the default data source
+
+        root = throws.ensure_dataset(config.object, config.sim_throws, os.path.join(".cache", "sim"), seed=config.seed)
+    kwargs = dict(objects=[config.object], seed=config.split_seed, val_fraction=config.val_fraction,
+                  skip_bad=config.skip_bad)
+    train, skipped = data.load_dataset(root, split="train", **kwargs)
+    val, _ = data.load_dataset(root, split="val", **kwargs)
+    return train, val, skipped
+
+
+def run(config: Config, resume: bool = False, progress: bool = True) -> dict:
+    """Train to ``config.epochs``, writing into ``config.out``; returns the last epoch's metrics."""
+    from tqdm import tqdm
+
+    os.makedirs(config.out, exist_ok=True)
+    train_ds, val_ds, skipped = load_training_data(config)
+    for path, reason in skipped:
+        print(f"skipped {reason}", file=sys.stderr)
+    train = prepare(train_ds.trajectories)
+    n_train = int(train.inputs.shape[0])
+    init, epoch_fn = make_train(config, train)
+    mconf = model_config(config)
+    state = init(jax.random.PRNGKey(config.seed))
+    last_path, best_path = os.path.join(config.out, "last.npz"), os.path.join(config.out, "best.npz")
+    best = {"val_leading_time_s": -1.0}
+    if resume and os.path.exists(last_path):
+        state, meta = _load_train_state(last_path, config, state)
+        best = meta.get("best", best)
+        print(f"resumed from {last_path} at epoch {int(state.epoch)}", file=sys.stderr)
+    elif config.init_from:
+        state = state._replace(params=_warm_start(state.params, config.init_from))
+    with open(os.path.join(config.out, "config.json"), "w") as f:
+        json.dump(config._asdict(), f, indent=1)
+    log_path = os.path.join(config.out, "metrics.jsonl")
+    if not resume and os.path.exists(log_path):
+        os.remove(log_path)
+    bar = tqdm(total=config.epochs, initial=int(state.epoch), disable=not progress, desc=f"{config.model} {config.object}")
+    row = {}
+    while int(state.epoch) < config.epochs:
+        start = time.perf_counter()
+        new_state, out = epoch_fn(state)
+        out = {k: float(v) for k, v in out.items()}
+        epoch = int(new_state.epoch)
+        if not all(math.isfinite(v) for v in out.values()):
+            bar.close()
+            raise FloatingPointError(
+                f"epoch {epoch}: loss is not finite ({out}); stopped, keeping the last good checkpoint {last_path}")
+        state = new_state
+        row = {"epoch": epoch, **out, "epoch_time_s": time.perf_counter() - start}
+        if epoch % config.eval_every == 0 or epoch == config.epochs:
+            row.update(validation_leading_time(state.params, mconf, val_ds.trajectories))
+            if row["val_leading_time_s"] > best["val_leading_time_s"]:
+                best = {"val_leading_time_s": row["val_leading_time_s"],
+                        "val_leading_time_stay_s": row["val_leading_time_stay_s"], "epoch": epoch}
+                checkpoint.save(best_path, {"params": state.params},
+                                _meta(config, epoch, {"kind": "params", "validation": best, "n_train": n_train}))
+        checkpoint.save(last_path, state._asdict(),
+                        _meta(config, epoch, {"kind": "train_state", "best": best, "n_train": n_train}))
+        with open(log_path, "a") as f:
+            f.write(json.dumps(row) + "\n")
+        bar.set_postfix(loss=f"{out['loss']:.4g}", val_lt=f"{best['val_leading_time_s']:.3f}")
+        bar.update(1)
+    bar.close()
+    return row
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m jaxnae.train", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    defaults = Config()
+    helps = {"data": DATA_HELP + "; without it, throws are simulated (needs the [sim] extra)",
+             "object": f"one of {data.OBJECTS}", "model": "nae or nae_df", "out": "output folder"}
+    for name, value in defaults._asdict().items():
+        flag = "--" + name.replace("_", "-")
+        if isinstance(value, bool):
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=value, help=helps.get(name, name))
+        else:
+            kind = type(value) if value is not None else str
+            p.add_argument(flag, type=kind, default=value, help=helps.get(name, name.replace("_", " ")))
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.npz")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    fields = {k: getattr(args, k) for k in Config._fields}
+    config = Config(**fields)
+    if config.model not in predictors.MODELS:
+        print(f"error: --model must be one of {predictors.MODELS}", file=sys.stderr)
+        return 2
+    if config.data is None:
+        try:
+            import sims.throws  # noqa: F401
+        except ImportError as exc:
+            print(f"error: no --data given and the simulator is unavailable ({exc}). Pass --data with {DATA_HELP}.",
+                  file=sys.stderr)
+            return 2
+    elif not os.path.isdir(config.data):
+        print(f"error: --data {config.data} is not a folder; expected {DATA_HELP}", file=sys.stderr)
+        return 2
+    try:
+        row = run(config, resume=args.resume, progress=not args.no_progress)
+    except (data.DataError, FloatingPointError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps(row))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
