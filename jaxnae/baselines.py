@@ -20,6 +20,7 @@ NEWTON_WINDOW = 10  # frames
 
 def newton_fit(t, position, mask, k, window: int = NEWTON_WINDOW):
     """(p_k, v_k) from frames k-window+1..k of one throw: t [T] s, position [T, 3] m, mask [T] -> [3], [3]."""
+    t, position, mask = jnp.asarray(t), jnp.asarray(position), jnp.asarray(mask)
     g = jnp.asarray(GRAVITY, position.dtype)
     idx = k - jnp.arange(window)
     w = jnp.where(idx >= 0, mask[jnp.clip(idx, 0)], 0.0)
@@ -34,6 +35,7 @@ def newton_fit(t, position, mask, k, window: int = NEWTON_WINDOW):
 
 def newton_goal_predictions(t, position, mask, length, window: int = NEWTON_WINDOW):
     """ĝ_k for every k of one throw: [T, 3]; NaN outside k = 9..T-2 (see :mod:`jaxnae.metrics`)."""
+    t, position, mask = jnp.asarray(t, jnp.float32), jnp.asarray(position, jnp.float32), jnp.asarray(mask)
     n = t.shape[0]
     goal_t = t[length - 1]
     g = jnp.asarray(GRAVITY, position.dtype)

@@ -4,9 +4,9 @@ State x = (p, v, a) ∈ R⁹, SI units, y up.
 
 - Prediction (paper eq. 4-5): x̄_t = A(Δt_t) x_{t-1}, Σ̄_t = A Σ_{t-1} Aᵀ + Q, with A the constant-acceleration
   matrix built from the actual time stamps and Q diagonal (fixed or learned).
-- Measurement (eq. 6-8): z_t = NAE's acceleration estimate for frame t, C = [0 0 I], noise R_t = L_t L_tᵀ from
-  a small head on the LSTM output (L_t lower triangular with a positive diagonal, so R_t is positive definite by
-  construction). Covariances are updated in Joseph form.
+- Measurement (eq. 6-8): z_t = NAE's acceleration estimate for frame t, C = [0 0 I], noise R_t = L_t L_tᵀ + r²I from
+  a small head on the LSTM output (L_t lower triangular with a positive diagonal, plus a floor r²I, so R_t is
+  positive definite by construction). Covariances are updated in Joseph form.
 - How the mocap positions enter (the paper leaves it open): while frames arrive, the measured position is fused
   too, with a small fixed noise ``position_std`` (C = [I 0 0]); once prediction starts, only NAE's acceleration
   is measured. So the filter tracks position and velocity from the data and the network supplies the part of
@@ -35,7 +35,7 @@ class FilterConfig(NamedTuple):
     """Fixed (not learned) parts of the filter; static under jit."""
 
     position_std: float = 1e-3  # m, mocap position noise while observing
-    min_accel_std: float = 0.05  # m/s², floor of √R_t's diagonal
+    min_accel_std: float = 0.05  # m/s², R_t ⪰ min_accel_std² I
     init_std: tuple = (1e-3, 3.0, 10.0)  # m, m/s, m/s²: prior std of (p, v, a) at the first frame
     learn_q: bool = True
 
@@ -61,9 +61,8 @@ def measurement_noise(params: NAEDFParams, config: FilterConfig, hidden):
     """R_t: [width] LSTM output -> [3, 3] positive definite, (m/s²)²."""
     raw = nae.dense(params.noise_head, hidden)
     low = jnp.zeros((3, 3), raw.dtype).at[_TRIL].set(raw)
-    diag = jax.nn.softplus(jnp.diagonal(low)) + config.min_accel_std
-    low = low.at[jnp.diag_indices(3)].set(diag)
-    return low @ low.T
+    low = low.at[jnp.diag_indices(3)].set(jax.nn.softplus(jnp.diagonal(low)))
+    return low @ low.T + config.min_accel_std**2 * jnp.eye(3, dtype=raw.dtype)
 
 
 def process_noise(params: NAEDFParams, config: FilterConfig):

@@ -1,8 +1,8 @@
 """Every motion predictor behind one interface, so evaluation, online use and catching treat them alike.
 
-A predictor is built from a model and its parameters; what evaluation needs from it is
-``goal_predictions(t, position, mask, length) -> [T, 3]`` for one throw (row k: the position predicted
-for the time of the last frame, having observed frames 0..k; NaN outside k = 9..T-2), vmapped over a batch.
+A :class:`Predictor` is built from a model and its parameters; what evaluation needs from it is
+``goal_predictions(t, position, mask, length) -> [B, T, 3]`` for a batch of throws (row k: the position
+predicted for the time of the last frame, having observed frames 0..k; NaN outside k = 9..T-2).
 Library users call :func:`nae_trajectory` / :func:`nae_df_trajectory`: observed frames in, the predicted
 future states (and for NAE-DF their covariance) out.
 
@@ -11,10 +11,12 @@ Units: seconds, metres, y up.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxnae import baselines, kalman, nae, nae_df, states
 from jaxnae.data import FRAME_DT
@@ -34,8 +36,11 @@ class ModelConfig(NamedTuple):
 
 
 class Predictor(NamedTuple):
+    """A named predictor; both functions take a batch (t [B, T], position [B, T, 3], mask [B, T], length [B])."""
+
     name: str
-    goal_predictions: Callable  # (t [T], position [T, 3], mask [T], length []) -> [T, 3]
+    goal_predictions: Callable  # -> [B, T, 3]: row k the goal position predicted from frames 0..k
+    goal_beliefs: Callable | None = None  # -> (mean [B, T, 3], cov [B, T, 3, 3]) where a covariance exists
 
 
 def init_params(config: ModelConfig, key, norm: nae.Normalizer):
@@ -130,28 +135,54 @@ def nae_df_trajectory(params: nae_df.NAEDFParams, config: ModelConfig, t, positi
     return nae_df.predict_from(params, config.filter, filtered, forced, k, dts, horizon)
 
 
+@partial(jax.jit, static_argnames=("config",))
+def _learned_batch(params, config: ModelConfig, t, position, mask, length):
+    fn = nae_goal_predictions if config.model == "nae" else nae_df_goal_predictions
+    return jax.vmap(fn, in_axes=(None, None, 0, 0, 0, 0))(params, config, t, position, mask, length)
+
+
+@partial(jax.jit, static_argnames=("config",))
+def _beliefs_batch(params, config: ModelConfig, t, position, mask, length):
+    goal = jax.vmap(nae_df_goal_beliefs, in_axes=(None, None, 0, 0, 0, 0))(params, config, t, position, mask, length)
+    return goal.mean[..., :3], goal.cov[..., :3, :3]
+
+
+@partial(jax.jit, static_argnames=("window",))
+def _newton_batch(window: int, t, position, mask, length):
+    return jax.vmap(lambda *a: baselines.newton_goal_predictions(*a, window))(t, position, mask, length)
+
+
 def newton(window: int) -> Predictor:
+    """Gravity-only parabola; ``window = 2`` is the paper's last-two-frames Newton."""
     name = "newton" if window == 2 else f"newton_ls{window}"
-    return Predictor(name, lambda t, p, m, n: baselines.newton_goal_predictions(t, p, m, n, window))
+    return Predictor(name, partial(_newton_batch, window))
 
 
 def learned(name: str, params, config: ModelConfig) -> Predictor:
-    if config.model == "nae":
-        return Predictor(name, lambda t, p, m, n: nae_goal_predictions(params, config, t, p, m, n))
-    return Predictor(name, lambda t, p, m, n: nae_df_goal_predictions(params, config, t, p, m, n))
+    beliefs = partial(_beliefs_batch, params, config) if config.model == "nae_df" else None
+    return Predictor(name, partial(_learned_batch, params, config), beliefs)
 
 
-def batch_goal_predictions(predictor: Predictor, trajectories, chunk: int = 8):
-    """ĝ for a :class:`jaxnae.data.Trajectories` batch: [B, T, 3] numpy, computed ``chunk`` throws at a time."""
-    import numpy as np
-
-    fn = jax.jit(jax.vmap(predictor.goal_predictions))
+def _chunked(fn, trajectories, chunk: int):
+    """Apply a batched ``fn(t, position, mask, length)`` ``chunk`` throws at a time (one compiled shape)."""
     b = len(trajectories.length)
-    out = []
+    outs = []
     for start in range(0, b, chunk):
         part = [np.asarray(x)[start:start + chunk] for x in trajectories]
         n = len(part[3])
-        if n < chunk:  # keep one compiled shape
+        if n < chunk:
             part = [np.concatenate([x, np.repeat(x[-1:], chunk - n, axis=0)]) for x in part]
-        out.append(np.asarray(fn(*part))[:n])
-    return np.concatenate(out)
+        outs.append(jax.tree.map(lambda y: np.asarray(y)[:n], fn(*part)))
+    return jax.tree.map(lambda *ys: np.concatenate(ys), *outs)
+
+
+def batch_goal_predictions(predictor: Predictor, trajectories, chunk: int = 16):
+    """ĝ for a :class:`jaxnae.data.Trajectories` batch: [B, T, 3] numpy."""
+    return _chunked(predictor.goal_predictions, trajectories, chunk)
+
+
+def batch_goal_beliefs(predictor: Predictor, trajectories, chunk: int = 16):
+    """(mean [B, T, 3], cov [B, T, 3, 3]) of the goal position, for predictors with a covariance."""
+    if predictor.goal_beliefs is None:
+        raise ValueError(f"predictor {predictor.name} has no covariance")
+    return _chunked(predictor.goal_beliefs, trajectories, chunk)

@@ -332,7 +332,8 @@ def run(config: Config, resume: bool = False, progress: bool = True) -> dict:
                 best = {"val_leading_time_s": row["val_leading_time_s"],
                         "val_leading_time_stay_s": row["val_leading_time_stay_s"], "epoch": epoch}
                 checkpoint.save(best_path, {"params": state.params},
-                                _meta(config, epoch, {"kind": "params", "validation": best, "n_train": n_train}))
+                                _meta(config, epoch, {"kind": "params", "validation": best, "n_train": n_train,
+                                                      "train_names": list(train_ds.names)}))
         checkpoint.save(last_path, state._asdict(),
                         _meta(config, epoch, {"kind": "train_state", "best": best, "n_train": n_train}))
         with open(log_path, "a") as f:

@@ -1,0 +1,42 @@
+import os
+
+import numpy as np
+import pytest
+
+REAL_DATA = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "nae_paper_dataset", "origin")
+
+
+def write_throw(path, t, position, quaternion=None, frame_num=None):
+    """Write one throw in the released dataset's npz layout (float32)."""
+    n = len(t)
+    quaternion = np.tile([1.0, 0, 0, 0], (n, 1)) if quaternion is None else quaternion
+    frame_num = np.arange(n) if frame_num is None else frame_num
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    np.savez(path, frame_num=np.asarray(frame_num, np.float32), time_step=np.asarray(t, np.float32),
+             position=np.asarray(position, np.float32), quaternion=np.asarray(quaternion, np.float32))
+
+
+def parabola(n=100, v0=(0.3, 4.0, 5.0), p0=(0.0, 1.0, -2.0), dt=1 / 120, t0=10.0, drag=0.0):
+    """Positions of a point under gravity (and optional linear drag, 1/s), y up: (t [n], p [n, 3])."""
+    t = t0 + dt * np.arange(n)
+    tau = t - t0
+    g = np.array([0.0, -9.81, 0.0])
+    v0, p0 = np.asarray(v0, float), np.asarray(p0, float)
+    if drag == 0.0:
+        p = p0 + v0 * tau[:, None] + 0.5 * g * tau[:, None] ** 2
+    else:  # dv/dt = g - drag v, closed form
+        e = np.exp(-drag * tau)[:, None]
+        p = p0 + (v0 - g / drag) * (1 - e) / drag + g / drag * tau[:, None]
+    return t, p
+
+
+@pytest.fixture
+def synthetic_root(tmp_path):
+    """A small dataset of 12 drag-affected throws of an object 'Banana' in the released layout."""
+    rng = np.random.default_rng(0)
+    root = tmp_path / "origin"
+    for i in range(12):
+        v0 = (rng.uniform(-0.5, 0.5), rng.uniform(3.5, 4.5), rng.uniform(4.5, 5.5))
+        t, p = parabola(n=int(rng.integers(60, 80)), v0=v0, drag=0.3)
+        write_throw(str(root / "trimmed_Banana_12" / f"trimmed_Banana_{i}.npz"), t, p)
+    return str(root)

@@ -1,0 +1,123 @@
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import REAL_DATA, parabola, write_throw
+from jaxnae import data
+
+
+def _good(tmp_path, name="trimmed_Banana_0.npz", n=40):
+    t, p = parabola(n=n)
+    path = str(tmp_path / "origin" / "trimmed_Banana_5" / name)
+    write_throw(path, t, p)
+    return path, t, p
+
+
+def test_load_file_reads_fields(tmp_path):
+    path, t, p = _good(tmp_path)
+    raw = data.load_file(path)
+    np.testing.assert_allclose(raw.t, t.astype(np.float32))
+    np.testing.assert_allclose(raw.position, p.astype(np.float32))
+    assert raw.quaternion.shape == (40, 4)
+
+
+def _write_raw(path, **fields):
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    np.savez(path, **fields)
+
+
+@pytest.mark.parametrize("kind, field, message", [
+    ("missing", "position", "field 'position' is missing"),
+    ("shape", "position", "field 'position' has shape"),
+    ("nan", "position", "field 'position' is not finite at frame 7"),
+    ("inf", "time_step", "field 'time_step' is not finite at frame 7"),
+    ("time", "time_step", "does not increase at frame 7"),
+    ("short", "time_step", "fewer than"),
+    ("length", "quaternion", "field 'quaternion' has 39 frames"),
+])
+def test_bad_file_errors_name_file_and_field(tmp_path, kind, field, message):
+    t, p = parabola(n=40)
+    q = np.tile([1.0, 0, 0, 0], (40, 1))
+    fields = {"frame_num": np.arange(40.0), "time_step": t, "position": p, "quaternion": q}
+    if kind == "missing":
+        del fields[field]
+    elif kind == "shape":
+        fields[field] = p[:, :2]
+    elif kind in ("nan", "inf"):
+        fields[field] = fields[field].copy()
+        fields[field][7] = np.nan if kind == "nan" else np.inf
+    elif kind == "time":
+        fields["time_step"] = t.copy()
+        fields["time_step"][7] = fields["time_step"][6]
+    elif kind == "short":
+        fields = {k: v[:5] for k, v in fields.items()}
+    elif kind == "length":
+        fields["quaternion"] = q[:39]
+    path = str(tmp_path / "o" / "trimmed_Banana_1" / "trimmed_Banana_3.npz")
+    _write_raw(path, **fields)
+    with pytest.raises(data.DataError) as err:
+        data.load_file(path)
+    assert path in str(err.value) and message in str(err.value)
+
+
+def test_unreadable_file(tmp_path):
+    path = tmp_path / "trimmed_Banana_1.npz"
+    path.write_bytes(b"not an npz")
+    with pytest.raises(data.DataError, match="cannot be read"):
+        data.load_file(str(path))
+
+
+def test_skip_bad_skips_and_lists(tmp_path):
+    _good(tmp_path, "trimmed_Banana_0.npz")
+    _good(tmp_path, "trimmed_Banana_2.npz", n=50)
+    bad = str(tmp_path / "origin" / "trimmed_Banana_5" / "trimmed_Banana_1.npz")
+    _write_raw(bad, time_step=np.arange(30.0))
+    root = str(tmp_path / "origin")
+    with pytest.raises(data.DataError, match="trimmed_Banana_1.npz"):
+        data.load_dataset(root, ["Banana"])
+    dataset, skipped = data.load_dataset(root, ["Banana"], skip_bad=True)
+    assert dataset.names == ("trimmed_Banana_0", "trimmed_Banana_2")
+    assert [p for p, _ in skipped] == [bad]
+
+
+def test_padding_keeps_every_frame_and_masks(tmp_path):
+    _good(tmp_path, "trimmed_Banana_0.npz", n=40)
+    _good(tmp_path, "trimmed_Banana_1.npz", n=55)
+    dataset, _ = data.load_dataset(str(tmp_path / "origin"), ["Banana"])
+    tr = dataset.trajectories
+    assert tr.position.shape == (2, 55, 3)
+    np.testing.assert_array_equal(tr.length, [40, 55])
+    np.testing.assert_array_equal(tr.mask.sum(1), [40, 55])
+    assert np.all(np.diff(tr.t, axis=1) > 0) and np.all(tr.t[:, 0] == 0)
+    assert np.isfinite(tr.position).all()
+
+
+def test_split_is_deterministic_disjoint_and_90_10():
+    train, val = data.split_indices(200, seed=3)
+    train2, val2 = data.split_indices(200, seed=3)
+    np.testing.assert_array_equal(train, train2)
+    np.testing.assert_array_equal(val, val2)
+    assert len(val) == 20 and len(train) == 180 and not set(train) & set(val)
+    assert not np.array_equal(val, data.split_indices(200, seed=4)[1])
+
+
+@pytest.mark.skipif(not os.path.isdir(REAL_DATA), reason="the real dataset is not beside the checkout")
+def test_real_dataset_loads_all_objects():
+    for name in data.OBJECTS:
+        dataset, skipped = data.load_dataset(REAL_DATA, [name])
+        tr = dataset.trajectories
+        assert not skipped and len(dataset.names) > 90
+        # y up: the throws rise from about 1 m to about 2.3 m and gravity points along -y
+        heights = tr.position[..., 1][tr.mask > 0]
+        assert 0.5 < np.median(heights) < 2.5
+        dt = np.diff(tr.t, axis=1)[tr.mask[:, 1:] > 0]
+        np.testing.assert_allclose(np.median(dt), 1 / 120, rtol=1e-3)
+
+
+def test_train_without_data_or_bad_folder_explains(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "jaxnae.train", "--data", str(tmp_path / "nowhere"), "--out",
+                          str(tmp_path / "run")], capture_output=True, text=True)
+    assert out.returncode == 2 and "nae_paper_dataset" in out.stderr and "nowhere" in out.stderr

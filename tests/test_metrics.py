@@ -1,0 +1,50 @@
+import jax
+import numpy as np
+
+from conftest import parabola
+from jaxnae import baselines, metrics
+
+
+def test_leading_time_hand_made_case():
+    n = 20
+    t = np.arange(n) / 100.0
+    position = np.zeros((n, 3))
+    pred = np.full((n, 3), np.nan)
+    # errors at k = 9..18: 5 cm, 0.5 cm, 3 cm, then within 1 cm from k = 12 on
+    err = [0.05, 0.005, 0.03, 0.009, 0.002, 0.0, 0.001, 0.0, 0.0, 0.0]
+    pred[9:19] = np.array([[e, 0, 0] for e in err])
+    first, stay = metrics.leading_times(pred, t, position, n)
+    np.testing.assert_allclose(first, t[19] - t[10])
+    np.testing.assert_allclose(stay, t[19] - t[12])
+
+
+def test_leading_time_none_and_last_miss():
+    n = 15
+    t = np.arange(n) / 120.0
+    pos = np.zeros((n, 3))
+    pred = np.full((n, 3), np.nan)
+    pred[9:14] = [0.02, 0, 0]
+    assert metrics.leading_times(pred, t, pos, n) == (0.0, 0.0)
+    pred[10] = 0.0  # a single early hit, missed afterwards
+    first, stay = metrics.leading_times(pred, t, pos, n)
+    np.testing.assert_allclose(first, t[14] - t[10])
+    assert stay == 0.0
+
+
+def test_newton_gets_the_whole_flight_of_an_exact_parabola():
+    for window in (2, 10):
+        t, p = parabola(n=90)
+        t = t - t[0]
+        mask = np.ones(90, np.float32)
+        pred = np.asarray(jax.jit(baselines.newton_goal_predictions, static_argnums=4)(t, p, mask, 90, window))
+        assert np.isnan(pred[:9]).all() and np.isnan(pred[89]).all()
+        first, stay = metrics.leading_times(pred, t, p, 90)
+        np.testing.assert_allclose([first, stay], t[89] - t[9], rtol=1e-6)
+
+
+def test_newton_misses_a_drag_flight():
+    t, p = parabola(n=120, drag=0.4)
+    t = t - t[0]
+    pred = np.asarray(baselines.newton_goal_predictions(t, p, np.ones(120, np.float32), 120, 2))
+    first, stay = metrics.leading_times(pred, t, p, 120)
+    assert stay < 0.5 * (t[119] - t[9])

@@ -1,0 +1,124 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+from conftest import parabola
+from jaxnae import kalman, nae, nae_df, predictors, states
+
+
+@pytest.fixture(scope="module")
+def x64():
+    with jax.enable_x64(True):
+        yield
+
+
+def _model(key, width=8):
+    norm = nae.Normalizer(jnp.zeros(9), jnp.ones(9))
+    p = nae_df.init(jax.random.PRNGKey(key + 1), nae.init(jax.random.PRNGKey(key), norm, width, 1))
+    rng = np.random.default_rng(key)
+    head = nae.Dense(jnp.asarray(rng.normal(scale=0.3, size=p.noise_head.weight.shape)), p.noise_head.bias)
+    return jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), p._replace(noise_head=head))
+
+
+def _throw(n=40, seed=0):
+    rng = np.random.default_rng(seed)
+    t, p = parabola(n=n, drag=0.3)
+    t = t - t[0]
+    p = p + rng.normal(scale=1e-3, size=p.shape)
+    return jnp.asarray(t), jnp.asarray(p), jnp.ones(n)
+
+
+def _numpy_kf(x0, P0, dts, zs, Rs, positions, observed, Q, pos_std):
+    """Textbook float64 Kalman filter (standard covariance form), sequential position then acceleration."""
+    x, P = np.array(x0, float), np.array(P0, float)
+    out = []
+    for dt, z, R, pos, obs in zip(dts, zs, Rs, positions, observed):
+        A = np.eye(9)
+        for i in range(3):
+            A[i, 3 + i] = dt
+            A[i, 6 + i] = 0.5 * dt**2
+            A[3 + i, 6 + i] = dt
+        x, P = A @ x, A @ P @ A.T + Q
+        for C, zz, RR, use in ((np.eye(9)[6:], z, R, True), (np.eye(9)[:3], pos, pos_std**2 * np.eye(3), obs)):
+            if not use:
+                continue
+            S = C @ P @ C.T + RR
+            K = P @ C.T @ np.linalg.inv(S)
+            x = x + K @ (zz - C @ x)
+            P = P - K @ C @ P
+        out.append((x.copy(), P.copy()))
+    return out
+
+
+def test_filter_and_prediction_match_a_numpy_kalman_filter(x64):
+    params = _model(0)
+    config = nae_df.FilterConfig()
+    t, pos, mask = _throw()
+    inputs = states.causal_states(t, pos, mask)
+    dts = predictors.time_steps(t)
+    forced = nae.teacher_forced(params.nae, inputs, dts)
+    filtered = nae_df.filter_observed(params, config, inputs, pos, dts, forced)
+    Q = np.diag(np.exp(np.asarray(params.log_q)))
+    acc = np.asarray(forced.state[:, 6:9])
+    Rs = np.stack([np.asarray(nae_df.measurement_noise(params, config, h)) for h in forced.hidden])
+    P0 = np.diag(np.repeat(np.array(config.init_std) ** 2, 3))
+    ref = _numpy_kf(np.asarray(inputs[0]), P0, np.asarray(dts[:-1]), acc[:-1], Rs[:-1], np.asarray(pos[1:]),
+                    [True] * 39, Q, config.position_std)
+    for i, (x, P) in enumerate(ref, start=1):
+        np.testing.assert_allclose(filtered.mean[i], x, rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(filtered.cov[i], P, rtol=1e-6, atol=1e-12)
+
+    k = 20
+    predicted = nae_df.predict_from(params, config, filtered, forced, k, dts)
+    run = nae.rollout_from(params.nae, forced, k, dts)
+    hidden = np.asarray(run.hidden)
+    Rp = np.stack([np.asarray(nae_df.measurement_noise(params, config, h)) for h in hidden])
+    steps = 39 - k
+    ref = _numpy_kf(np.asarray(filtered.mean[k]), np.asarray(filtered.cov[k]), np.asarray(dts[k:k + steps]),
+                    np.asarray(run.state[:steps, 6:9]), Rp[:steps], np.zeros((steps, 3)), [False] * steps, Q,
+                    config.position_std)
+    for j, (x, P) in enumerate(ref):
+        np.testing.assert_allclose(predicted.mean[j], x, rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(predicted.cov[j], P, rtol=1e-6, atol=1e-12)
+    # the reference is sensitive: dropping Q changes the answer
+    wrong = _numpy_kf(np.asarray(filtered.mean[k]), np.asarray(filtered.cov[k]), np.asarray(dts[k:k + steps]),
+                      np.asarray(run.state[:steps, 6:9]), Rp[:steps], np.zeros((steps, 3)), [False] * steps,
+                      0 * Q, config.position_std)
+    assert not np.allclose(predicted.cov[steps - 1], wrong[-1][1], rtol=1e-3)
+
+
+def test_noise_is_positive_definite_and_covariances_symmetric(x64):
+    params = _model(1)
+    config = nae_df.FilterConfig()
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        R = np.asarray(nae_df.measurement_noise(params, config, jnp.asarray(rng.normal(scale=3, size=8))))
+        np.testing.assert_allclose(R, R.T, atol=1e-12)
+        assert np.linalg.eigvalsh(R).min() >= config.min_accel_std**2 * 0.99
+    t, pos, mask = _throw(seed=3)
+    beliefs = predictors.nae_df_trajectory(params, predictors.ModelConfig(width=8, layers=1), t, pos, mask, 60)
+    cov = np.asarray(beliefs.cov)
+    np.testing.assert_allclose(cov, np.swapaxes(cov, 1, 2), atol=1e-15)
+    assert np.linalg.eigvalsh(cov).min() > 0
+    assert np.all(np.diff(np.asarray(cov)[:, 0, 0]) > 0)  # uncertainty grows while predicting
+
+
+def test_gradients_through_the_filter(x64):
+    params = _model(2)
+    config = nae_df.FilterConfig()
+    t, pos, mask = _throw(n=16, seed=4)
+    inputs = states.causal_states(t, pos, mask)
+    dts = predictors.time_steps(t)
+    target = states.centred_states(t, pos, mask)
+
+    def loss(log_q, head_w, pos):
+        p = params._replace(log_q=log_q, noise_head=params.noise_head._replace(weight=head_w))
+        forced = nae.teacher_forced(p.nae, inputs, dts)
+        filtered = nae_df.filter_observed(p, config, inputs, pos, dts, forced)
+        pred = nae_df.predict_from(p, config, filtered, forced, 10, dts, steps=5)
+        nll = jax.vmap(kalman.gaussian_nll)(target[11:16], pred)
+        return jnp.sum(nll) + jnp.sum(jax.vmap(kalman.gaussian_nll)(target[:11], jax.tree.map(lambda x: x[:11], filtered)))
+
+    check_grads(loss, (params.log_q, params.noise_head.weight, pos), order=1, modes=["rev"], atol=1e-4, rtol=1e-4)

@@ -1,0 +1,63 @@
+import jax
+import numpy as np
+
+from conftest import parabola
+from jaxnae import augment, states
+
+
+def test_quadratic_is_recovered_exactly():
+    t, p = parabola(n=60)
+    t = t - t[0]
+    mask = np.ones(60, np.float32)
+    for fn in (states.causal_states, states.centred_states):
+        x = np.asarray(fn(t.astype(np.float32), p.astype(np.float32), mask))
+        v = np.array([0.3, 4.0, 5.0]) + np.array([0, -9.81, 0]) * t[:, None]
+        np.testing.assert_allclose(x[5:-8, :3], p[5:-8], atol=2e-5)
+        np.testing.assert_allclose(x[5:-8, 3:6], v[5:-8], atol=2e-3)
+        np.testing.assert_allclose(x[5:-8, 6:9], np.tile([0, -9.81, 0], (len(x) - 13, 1)), atol=0.1)
+
+
+def test_causal_states_ignore_the_future_and_centred_do_not():
+    rng = np.random.default_rng(1)
+    t, p = parabola(n=50)
+    t = (t - t[0]).astype(np.float32)
+    p = (p + rng.normal(scale=1e-3, size=p.shape)).astype(np.float32)
+    mask = np.ones(50, np.float32)
+    later = p.copy()
+    later[31:] += rng.normal(scale=0.05, size=later[31:].shape)
+    a = np.asarray(states.causal_states(t, p, mask))
+    b = np.asarray(states.causal_states(t, later, mask))
+    np.testing.assert_array_equal(a[:31], b[:31])
+    assert not np.allclose(a[31:], b[31:])
+    c = np.asarray(states.centred_states(t, p, mask))
+    d = np.asarray(states.centred_states(t, later, mask))
+    assert not np.allclose(c[25:31], d[25:31])
+
+
+def test_numpy_savgol_reference_on_uneven_time():
+    """Each state is the least-squares quadratic of its window (a float64 numpy reference)."""
+    rng = np.random.default_rng(2)
+    t = np.cumsum(rng.uniform(0.006, 0.011, size=40))
+    p = rng.normal(size=(40, 3))
+    x = np.asarray(states.causal_states(t.astype(np.float32), p.astype(np.float32), np.ones(40, np.float32), 8))
+    for k in (8, 20, 39):
+        tau = t[k - 7:k + 1] - t[k]
+        basis = np.stack([np.ones_like(tau), tau, 0.5 * tau**2], 1)
+        coef = np.linalg.lstsq(basis, p[k - 7:k + 1], rcond=None)[0]
+        np.testing.assert_allclose(x[k], coef.reshape(9), rtol=2e-3, atol=2e-3)
+
+
+def test_augmentation_keeps_speeds_and_gravity_direction():
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(30, 9)).astype(np.float32)
+    x[:, 6:9] = [0.0, -9.81, 0.0]
+    for seed in range(5):
+        rot, shift = augment.sample(jax.random.PRNGKey(seed), augment.AugmentConfig())
+        y = np.asarray(augment.transform_states(x, rot, np.array([0.5, 0, 0.2]), shift))
+        np.testing.assert_allclose(np.linalg.norm(y[:, 3:6], axis=1), np.linalg.norm(x[:, 3:6], axis=1), rtol=1e-5)
+        np.testing.assert_allclose(y[:, 6:9], x[:, 6:9], atol=1e-5)  # gravity stays along -y
+        np.testing.assert_allclose(y[:, 4], x[:, 4], atol=1e-6)  # vertical velocity unchanged
+        # distances between positions are kept (a rigid motion)
+        np.testing.assert_allclose(np.linalg.norm(y[1:, :3] - y[:-1, :3], axis=1),
+                                   np.linalg.norm(x[1:, :3] - x[:-1, :3], axis=1), rtol=1e-4)
+    assert not np.allclose(y[:, 3:6], x[:, 3:6])
