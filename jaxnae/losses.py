@@ -8,7 +8,10 @@
   k+1..T-1, either the paper's (x - μ)ᵀ Σ⁻¹ (x - μ) + γ det Σ or the exact Gaussian negative log-likelihood.
 
 Squared errors in L1 and L2 are taken per component in units of ``scale`` (m, m/s, m/s²), so that position,
-velocity and acceleration are weighed on purpose rather than by their units. Targets are the centred
+velocity and acceleration are weighed on purpose rather than by their units. With ``horizon_s`` > 0 the L2
+scale of position (velocity) grows with the time τ predicted ahead as 1 + (τ/horizon_s)² (1 + τ/horizon_s), the
+way errors from an acceleration error grow; otherwise the last, least predictable frames of a 1.2 s rollout
+outweigh the first few hundred milliseconds that Leading Time and catching depend on. Targets are the centred
 smoothed states; inputs are causal (see :mod:`jaxnae.states`).
 """
 
@@ -41,12 +44,19 @@ class LossConfig(NamedTuple):
     w_filter: float = 0.0  # L4
     scale: tuple = (0.02, 0.2, 2.0)  # m, m/s, m/s²
     splits: int = 4  # free-running starts per throw
+    horizon_s: float = 0.0  # > 0: in L2, position scale × (1 + (τ/horizon_s)²), velocity × (1 + τ/horizon_s)
     l4: str = "nll"  # "nll" (exact Gaussian NLL) or "paper" (Mahalanobis + gamma det)
     gamma: float = 1.0
 
 
-def _scaled_sq(config: LossConfig, err):
+def _scaled_sq(config: LossConfig, err, ahead=None):
+    """Σ (err / scale)² over the 9 components; ``ahead`` [..] seconds predicted ahead widens the scale."""
     scale = jnp.repeat(jnp.asarray(config.scale, err.dtype), 3)
+    if ahead is not None and config.horizon_s > 0:
+        r = ahead[..., None] / config.horizon_s
+        grow = jnp.concatenate([jnp.broadcast_to(1 + r**2, r.shape[:-1] + (3,)),
+                                jnp.broadcast_to(1 + r, r.shape[:-1] + (3,)), jnp.ones(r.shape[:-1] + (3,))], -1)
+        scale = scale * grow
     return jnp.sum((err / scale) ** 2, axis=-1)
 
 
@@ -73,7 +83,8 @@ def nae_terms(params: nae.NAEParams, config: LossConfig, throw: Throw, key) -> d
         frames = k + 1 + jnp.arange(n - 1)
         target = jnp.take(throw.targets, jnp.clip(frames, 0, n - 1), axis=0)
         valid = (frames < throw.length).astype(throw.mask.dtype)
-        return _masked_mean(_scaled_sq(config, run.state - target), valid)
+        ahead = jnp.cumsum(jnp.take(throw.dts, jnp.clip(frames - 1, 0, n - 1)))
+        return _masked_mean(_scaled_sq(config, run.state - target, ahead), valid)
 
     ks = split_points(key, throw.length, config.splits)
     l2 = jnp.mean(jax.vmap(free)(ks))

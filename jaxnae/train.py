@@ -47,6 +47,7 @@ class Config(NamedTuple):
     width: int = 128
     layers: int = 2
     splits: int = 4  # free-running starts per throw and step (L2, L4)
+    horizon_s: float = 0.3  # s, L2's error scale grows with the time ahead (0: off); see jaxnae.losses
     w_teacher: float = 1.0
     w_free: float = 1.0
     w_recon: float = 0.1
@@ -97,7 +98,7 @@ def loss_config(config: Config) -> losses.LossConfig:
     return losses.LossConfig(w_teacher=config.w_teacher, w_free=config.w_free, w_recon=config.w_recon,
                              w_filter=config.w_filter if config.model == "nae_df" else 0.0,
                              scale=(config.scale_position, config.scale_velocity, config.scale_acceleration),
-                             splits=config.splits, l4=config.l4, gamma=config.gamma)
+                             splits=config.splits, horizon_s=config.horizon_s, l4=config.l4, gamma=config.gamma)
 
 
 def augment_config(config: Config) -> augment.AugmentConfig:
@@ -287,8 +288,9 @@ def load_training_data(config: Config):
     return train, val, skipped
 
 
-def run(config: Config, resume: bool = False, progress: bool = True) -> dict:
-    """Train to ``config.epochs``, writing into ``config.out``; returns the last epoch's metrics."""
+def run(config: Config, resume: bool = False, progress: bool = True, time_limit_s: float = 0.0) -> dict:
+    """Train to ``config.epochs`` (or until ``time_limit_s`` of wall time, if > 0, then stop cleanly so that
+    ``resume`` continues), writing into ``config.out``; returns the last epoch's metrics."""
     from tqdm import tqdm
 
     os.makedirs(config.out, exist_ok=True)
@@ -315,7 +317,11 @@ def run(config: Config, resume: bool = False, progress: bool = True) -> dict:
         os.remove(log_path)
     bar = tqdm(total=config.epochs, initial=int(state.epoch), disable=not progress, desc=f"{config.model} {config.object}")
     row = {}
+    began = time.perf_counter()
     while int(state.epoch) < config.epochs:
+        if time_limit_s > 0 and time.perf_counter() - began > time_limit_s:
+            print(f"time limit reached at epoch {int(state.epoch)}; continue with --resume", file=sys.stderr)
+            break
         start = time.perf_counter()
         new_state, out = epoch_fn(state)
         out = {k: float(v) for k, v in out.items()}
@@ -359,6 +365,8 @@ def _parser() -> argparse.ArgumentParser:
             p.add_argument(flag, type=kind, default=value, help=helps.get(name, name.replace("_", " ")))
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.npz")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--time-limit", type=float, default=0.0,
+                   help="seconds of training after which to stop cleanly (resume later with --resume); 0: none")
     return p
 
 
@@ -380,7 +388,7 @@ def main(argv=None) -> int:
         print(f"error: --data {config.data} is not a folder; expected {DATA_HELP}", file=sys.stderr)
         return 2
     try:
-        row = run(config, resume=args.resume, progress=not args.no_progress)
+        row = run(config, resume=args.resume, progress=not args.no_progress, time_limit_s=args.time_limit)
     except (data.DataError, FloatingPointError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
