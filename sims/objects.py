@@ -1,0 +1,181 @@
+"""MJCF models of the six objects of the NAE in-flight dataset.
+
+Each object is one free body built from a few primitive geoms. Every geom carries
+``fluidshape="ellipsoid"`` so that MuJoCo C computes its ellipsoid fluid model (the reference) and
+``sims.aero`` can read the same coefficients for MJX. The body frame origin is the object's geometric
+centre, standing in for the mocap marker centroid that the dataset records; the centre of mass is wherever
+the per-geom masses put it (off-centre on purpose for the uneven objects).
+
+Where the numbers come from (paper: /work/shared/paper/*.tex; data: the dev split of the dataset):
+
+* The paper says only that banana, bamboo, "green" and bitter gourd are polyurethane (PU) vegetable models,
+  that Paige is a toy and the bottle is half filled with water, and that the catching basket has a 10 cm
+  radius (so the objects are hand-sized, ~10-30 cm). It gives no masses or sizes.
+* Sizes are typical real-world sizes of the items (assumption): banana ~20 cm curved, r ~1.8 cm; bamboo
+  stick ~30 cm, r ~1.5 cm, tapered; bitter gourd ~25 cm, r ~2.5 cm, tapered and slightly curved; "green"
+  is taken to be a green bell pepper (~9 cm) with a stem (assumption: the paper does not say what it is);
+  Paige is taken to be a ~20 cm doll (head, torso, legs); the bottle is a 0.5 l PET bottle (r 3.3 cm,
+  20 cm tall) with 0.25 kg of water frozen in its lower half (sloshing is not modelled).
+* Masses are *fitted*: the total mass of each object was tuned (``sims/fidelity.py``) so that the mean
+  non-gravitational acceleration |a - g| of simulated throws matches the real dev data; the per-geom mass
+  split (which sets the CoM offset and the inertia) is an assumption stated per object below. The tuned
+  values are plausible for PU foam (~20-150 kg/m^3 apparent density) and a half-full bottle (~0.27 kg).
+* Fluid coefficients are MuJoCo's defaults (blunt 0.5, slender 0.25, angular 1.5, Kutta 1.0,
+  Magnus 1.0) unless the object lists others.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import mujoco
+import numpy as np
+
+DEFAULT_FLUIDCOEF = (0.5, 0.25, 1.5, 1.0, 1.0)
+
+
+class Geom(NamedTuple):
+    """One primitive of an object, in the body frame.
+
+    type: MJCF geom type ("capsule", "sphere", "ellipsoid", "cylinder").
+    size: MJCF size, m (capsule/cylinder: radius, half-length; ellipsoid: 3 semi-axes).
+    pos: (3,) centre, m. euler: (3,) xyz Euler angles, degrees (capsule/cylinder axis is the geom z).
+    zaxis: (3,) direction of the geom z axis in the body frame; when given it replaces ``euler``.
+    mass_share: fraction of the object's total mass in this geom.
+    """
+
+    type: str
+    size: tuple
+    pos: tuple = (0.0, 0.0, 0.0)
+    euler: tuple = (0.0, 0.0, 0.0)
+    mass_share: float = 1.0
+    zaxis: tuple | None = None
+
+
+class ObjectSpec(NamedTuple):
+    """A dataset object.
+
+    name: lower-case key ("banana"). file_name: capitalised as in the dataset folder names ("Banana").
+    mass: total mass, kg (fitted, see module docstring). geoms: its primitives.
+    fluidcoef: (5,) MuJoCo fluidcoef (blunt, slender, angular, Kutta, Magnus).
+    note: what is assumed, in words.
+    track: where the tracked point (body frame origin, what the mocap reports) sits on the segment from the
+      geometric centre (0) to the centre of mass (1). Fitted: a tumbling body's tracked point circles its
+      CoM, adding omega^2 r to its apparent acceleration, and the data's |a - g| pins r down.
+    """
+
+    name: str
+    file_name: str
+    mass: float
+    geoms: tuple
+    fluidcoef: tuple = DEFAULT_FLUIDCOEF
+    note: str = ""
+    track: float = 0.0
+
+
+def _arc(n: int, radius: float, span_deg: float, seg_r, shares) -> tuple:
+    """n capsules along a circular arc in the body x-y plane (bulge towards +y), centred on the origin."""
+    angles = np.linspace(-span_deg / 2, span_deg / 2, n + 1)
+    geoms = []
+    pts = [np.array([radius * np.sin(np.radians(a)), radius * np.cos(np.radians(a))]) for a in angles]
+    sag = np.mean([p[1] for p in pts])
+    for i in range(n):
+        a, b = pts[i], pts[i + 1]
+        c = (a + b) / 2
+        half = np.linalg.norm(b - a) / 2
+        heading = np.degrees(np.arctan2(b[1] - a[1], b[0] - a[0]))
+        # capsule axis is local z; rotate it onto the segment direction (in the x-y plane)
+        geoms.append(Geom("capsule", (seg_r[i], max(half - 0.5 * seg_r[i], 1e-3)),
+                          (float(c[0]), float(c[1] - sag), 0.0), (0.0, 0.0, 0.0), shares[i],
+                          (float(np.cos(np.radians(heading))), float(np.sin(np.radians(heading))), 0.0)))
+    return tuple(geoms)
+
+
+OBJECTS: dict[str, ObjectSpec] = {
+    "banana": ObjectSpec(
+        "banana", "Banana", 0.045,
+        _arc(3, 0.16, 75.0, (0.016, 0.019, 0.014), (0.36, 0.42, 0.22)),
+        note="PU banana, 20 cm chord on a 16 cm-radius arc; the stem end (-x) heavier than the tip.",
+    ),
+    "bamboo": ObjectSpec(
+        "bamboo", "Bamboo", 0.075,
+        (Geom("capsule", (0.016, 0.07), (-0.08, 0.0, 0.0), (0.0, 0.0, 0.0), 0.6, (1.0, 0.0, 0.0)),
+         Geom("capsule", (0.013, 0.07), (0.08, 0.0, 0.0), (0.0, 0.0, 0.0), 0.4, (1.0, 0.0, 0.0))),
+        note="PU bamboo stick, 32 cm, tapered from r 1.6 to 1.3 cm; thick end heavier.",
+    ),
+    "green": ObjectSpec(
+        "green", "Green", 0.022,
+        (Geom("ellipsoid", (0.045, 0.042, 0.05), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.9),
+         Geom("capsule", (0.008, 0.015), (0.0, 0.004, 0.06), (10.0, 0.0, 0.0), 0.1)),
+        note="assumed a PU green bell pepper, 9 x 8.4 x 10 cm, with an off-axis stem.",
+    ),
+    "gourd": ObjectSpec(
+        "gourd", "Gourd", 0.085,
+        _arc(3, 0.40, 30.0, (0.021, 0.026, 0.018), (0.34, 0.46, 0.20)),
+        note="PU bitter gourd, 25 cm, r up to 2.6 cm, tapered and gently curved (40 cm arc radius).",
+    ),
+    "paige": ObjectSpec(
+        "paige", "Paige", 0.09,
+        (Geom("sphere", (0.035,), (0.0, 0.0, 0.075), (0.0, 0.0, 0.0), 0.35),
+         Geom("ellipsoid", (0.035, 0.025, 0.045), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.45),
+         Geom("capsule", (0.015, 0.03), (0.0, 0.0, -0.08), (0.0, 0.0, 0.0), 0.20)),
+        note="assumed a ~22 cm toy figure: big head (r 3.5 cm), torso, legs; head-heavy.",
+    ),
+    "bottle": ObjectSpec(
+        "bottle", "Bottle", 0.27,
+        (Geom("cylinder", (0.033, 0.05), (0.0, 0.0, -0.05), (0.0, 0.0, 0.0), 0.93),
+         Geom("cylinder", (0.033, 0.035), (0.0, 0.0, 0.035), (0.0, 0.0, 0.0), 0.04),
+         Geom("capsule", (0.013, 0.015), (0.0, 0.0, 0.085), (0.0, 0.0, 0.0), 0.03)),
+        note="0.5 l PET bottle (r 3.3 cm, 20 cm) with 0.25 kg of water rigidly in the lower half "
+             "(no sloshing); CoM 4.6 cm below the centre.",
+    ),
+}
+
+NAMES = tuple(OBJECTS)
+
+
+def get(name: str) -> ObjectSpec:
+    """The spec of an object by lower-case or dataset name (``"banana"`` or ``"Banana"``)."""
+    key = name.lower()
+    if key not in OBJECTS:
+        raise KeyError(f"unknown object {name!r}; known: {', '.join(NAMES)}")
+    return OBJECTS[key]
+
+
+def mjcf(spec: ObjectSpec | str, *, density: float = 0.0, viscosity: float = 0.0,
+         wind=(0.0, 0.0, 0.0), timestep: float = 1.0 / 600.0, integrator: str = "RK4",
+         mass: float | None = None, track: float | None = None) -> str:
+    """MJCF XML of one object as a free body named "object", z up, contacts disabled.
+
+    density (kg/m^3), viscosity (Pa s) and wind (m/s) go into ``<option>``: leave them 0 for MJX (its
+    inertia-box model would otherwise act, and ``sims.aero`` applies the ellipsoid model instead); set
+    them for the MuJoCo C reference. ``mass`` (kg) and ``track`` override the spec's.
+    """
+    if isinstance(spec, str):
+        spec = get(spec)
+    total = spec.mass if mass is None else mass
+    shares = np.array([g.mass_share for g in spec.geoms], float)
+    shares = shares / shares.sum()
+    # each primitive's CoM is its centre, so this is the object's CoM in the layout frame
+    com = np.sum([share * np.array(g.pos, float) for g, share in zip(spec.geoms, shares)], axis=0)
+    origin = (spec.track if track is None else track) * com
+    coef = " ".join(f"{c:g}" for c in spec.fluidcoef)
+    geoms = []
+    for g, share in zip(spec.geoms, shares):
+        frame = (f'zaxis="{" ".join(f"{e:.6g}" for e in g.zaxis)}"' if g.zaxis is not None
+                 else f'euler="{" ".join(f"{e:.6g}" for e in g.euler)}"')
+        geoms.append(
+            f'<geom type="{g.type}" size="{" ".join(f"{s:.6g}" for s in g.size)}" '
+            f'pos="{" ".join(f"{p:.6g}" for p in np.array(g.pos) - origin)}" {frame} '
+            f'mass="{total * share:.6g}" fluidshape="ellipsoid" fluidcoef="{coef}"/>')
+    w = " ".join(f"{x:g}" for x in wind)
+    return (
+        f'<mujoco model="{spec.name}">\n'
+        f'  <option timestep="{timestep:.10g}" integrator="{integrator}" density="{density:g}" '
+        f'viscosity="{viscosity:g}" wind="{w}">\n    <flag contact="disable"/>\n  </option>\n'
+        f'  <worldbody>\n    <body name="object">\n      <freejoint/>\n      '
+        + "\n      ".join(geoms) + "\n    </body>\n  </worldbody>\n</mujoco>\n")
+
+
+def model(spec: ObjectSpec | str, **kw) -> mujoco.MjModel:
+    """Compiled MuJoCo model of an object (keywords as ``mjcf``)."""
+    return mujoco.MjModel.from_xml_string(mjcf(spec, **kw))
