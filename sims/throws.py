@@ -1,0 +1,541 @@
+"""Simulated throws of the dataset's objects with MJX, written in the real dataset's npz layout.
+
+Pipeline (all pure functions, vmapped over worlds, deterministic by seed):
+
+1. ``sample_release``: release state per world around what the dev data shows (``PROFILES``).
+2. ``randomize``: per-world physics, MuJoCo Playground style - a vmap over the MJX model fields
+   ``body_mass``, ``body_inertia``, ``body_ipos`` and over the fluid parameters (``sims.aero.AeroParams``:
+   coefficients, air density, wind).
+3. ``rollout``: MJX, RK4 at ``PHYSICS_DT`` = 1/600 s (5 steps per 120 Hz frame), with the ellipsoid fluid
+   wrench of ``sims.aero`` put into ``xfrc_applied`` before every step (MJX ignores
+   ``fluidshape="ellipsoid"``; the model keeps ``opt.density = 0`` so that MJX's own inertia-box model is
+   off). The wrench is held over the RK4 stages of one step (zero-order hold, an O(dt) difference from
+   MuJoCo C, which re-evaluates it per stage; measured in ``tests/test_sims_aero.py``).
+4. Mocap model: Gaussian position noise, small rotation noise, optional dropped frames.
+5. Trim to free flight (from release until the object falls back through its sampled end height), drop any
+   world that went non-finite or exploded (reported, never written), convert MuJoCo's z-up world to the
+   dataset's y-up frame and write ``OUT/trimmed_<Object>_<N>/trimmed_<Object>_<i>.npz`` atomically.
+
+Frames: MuJoCo world (x, y, z), z up, throws along +-x. Dataset world (X, Y, Z) = (y, z, x), Y up, throws
+along +-Z (a cyclic permutation, a proper rotation). File ``quaternion`` = orientation of the object's
+body frame (``sims.objects``) in the dataset's y-up world, component order **(w, x, y, z)**; file
+``position`` = body frame origin (geometric centre) in metres.
+
+CLI: ``python -m sims.throws --object banana --n 4096 --out DIR --seed 0``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from sims import aero, objects
+
+FRAME_HZ = 120.0
+SUBSTEPS = 5
+PHYSICS_DT = 1.0 / (FRAME_HZ * SUBSTEPS)  # s; RK4, see module docstring
+MAX_FLIGHT = 1.45  # s simulated per throw; every real throw is shorter than 1.48 s (177 frames)
+CHUNK = 512  # worlds per compiled batch
+EXPLODE_POS = 50.0  # m from the origin
+EXPLODE_VEL = 100.0  # m/s or rad/s
+GRAVITY_MJ = np.array([0.0, 0.0, -9.81])
+
+# data vector = _C @ mujoco vector (X, Y, Z) = (y, z, x)
+_C = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+_QC = np.zeros(4)
+mujoco.mju_mat2Quat(_QC, _C.flatten())
+
+
+class Profile(NamedTuple):
+    """Release statistics of one object, in the dataset's y-up frame (SI units).
+
+    mean (7,), chol (7, 7): mean and lower Cholesky factor of the covariance of the release vector
+    (x0 lateral start m, z0 start along the throw m (negative: behind the origin), y0 start height m,
+    y_end height of the last frame m, vx lateral m/s, vh along the throw m/s, vy vertical m/s), measured on
+    the dev data by ``python -m sims.fidelity --profiles`` (release state = least-squares p0 + v t + g t^2/2
+    over the first 20 frames, signed so that the throw runs along +z). The joint Gaussian keeps the
+    correlations the data shows (e.g. faster throws fly lower: the thrower aims at the catcher).
+    omega: (mean, std) tumbling rate, rad/s (median over frames of the quaternion rate).
+    noise: mocap position noise std, m (robust residual of an 11-frame cubic fit, x1.3 for the fit's own
+    smoothing).
+    """
+
+    mean: tuple
+    chol: tuple
+    omega: tuple
+    noise: float
+
+
+PROFILES = {
+    "bamboo": Profile(
+        (0.9, -2.811, 0.941, 1.252, 0.103, 6.445, 5.144),
+        ((0.304, 0, 0, 0, 0, 0, 0),
+        (-0.115, 0.362, 0, 0, 0, 0, 0),
+        (0.052, 0.155, 0.167, 0, 0, 0, 0),
+        (0.053, 0.025, -0.088, 0.277, 0, 0, 0),
+        (-0.265, -0.001, -0.019, 0.05, 0.251, 0, 0),
+        (0.02, -0.249, 0.052, 0.077, 0.13, 0.596, 0),
+        (0.002, -0.262, -0.309, 0.253, 0.009, -0.294, 0.325)),
+        (15.6, 3.2), 0.00023),
+    "banana": Profile(
+        (0.822, -1.914, 1.087, 1.4, -0.081, 5.55, 4.683),
+        ((0.787, 0, 0, 0, 0, 0, 0),
+        (-0.52, 0.341, 0, 0, 0, 0, 0),
+        (0.092, 0.091, 0.163, 0, 0, 0, 0),
+        (-0.086, 0.013, -0.003, 0.34, 0, 0, 0),
+        (-2.082, 0.309, -0.135, 0.003, 0.528, 0, 0),
+        (0.054, -0.267, -0.285, 0.085, -0.148, 0.67, 0),
+        (-0.337, -0.284, -0.105, 0.33, 0.102, -0.365, 0.385)),
+        (26.5, 10.6), 0.00019),
+    "bottle": Profile(
+        (0.87, -2.7, 1.078, 1.451, 0.138, 6.616, 4.656),
+        ((0.277, 0, 0, 0, 0, 0, 0),
+        (-0.082, 0.332, 0, 0, 0, 0, 0),
+        (0.066, 0.192, 0.123, 0, 0, 0, 0),
+        (0.006, 0.048, -0.052, 0.307, 0, 0, 0),
+        (-0.311, 0.041, 0.015, -0.033, 0.254, 0, 0),
+        (-0.01, -0.043, -0.097, 0.068, -0.036, 0.439, 0),
+        (-0.07, -0.315, -0.113, 0.254, -0.029, -0.277, 0.263)),
+        (7.8, 2.2), 0.00016),
+    "gourd": Profile(
+        (0.961, -2.745, 0.778, 1.255, -0.019, 6.045, 5.52),
+        ((0.187, 0, 0, 0, 0, 0, 0),
+        (-0.005, 0.489, 0, 0, 0, 0, 0),
+        (0.035, 0.095, 0.192, 0, 0, 0, 0),
+        (0.019, 0.037, 0.006, 0.346, 0, 0, 0),
+        (-0.164, 0.015, 0.005, 0.014, 0.278, 0, 0),
+        (0.039, -0.392, 0.03, 0.172, -0.036, 0.603, 0),
+        (-0.049, -0.385, -0.294, 0.305, -0.029, -0.285, 0.431)),
+        (18.5, 4.6), 0.00014),
+    "green": Profile(
+        (0.922, -2.135, 1.287, 1.222, 0.15, 5.942, 4.797),
+        ((0.271, 0, 0, 0, 0, 0, 0),
+        (0.093, 0.36, 0, 0, 0, 0, 0),
+        (0.161, 0.202, 0.172, 0, 0, 0, 0),
+        (0.028, 0.005, -0.121, 0.31, 0, 0, 0),
+        (-0.272, -0.009, -0.012, 0.04, 0.441, 0, 0),
+        (-0.072, -0.399, -0.312, 0.044, -0.043, 0.514, 0),
+        (-0.218, -0.45, -0.28, 0.234, 0.048, -0.263, 0.432)),
+        (15.3, 4.2), 0.0003),
+    "paige": Profile(
+        (0.908, -2.849, 0.927, 1.268, 0.158, 6.872, 5.613),
+        ((0.265, 0, 0, 0, 0, 0, 0),
+        (-0.146, 0.301, 0, 0, 0, 0, 0),
+        (0.011, 0.154, 0.163, 0, 0, 0, 0),
+        (0.093, 0.046, -0.041, 0.324, 0, 0, 0),
+        (-0.308, -0.061, 0.012, 0.024, 0.362, 0, 0),
+        (0.255, -0.263, -0.11, 0.004, 0.132, 0.512, 0),
+        (0.151, -0.312, -0.215, 0.339, -0.099, -0.317, 0.272)),
+        (13.4, 5.0), 0.00022),
+}
+TRUNC = 2.5  # release samples are normals truncated at +-TRUNC std
+
+
+class Ranges(NamedTuple):
+    """Per-throw physical randomisation (uniform; a scalar w means [-w, w]).
+
+    mass_scale: total mass factor (inertia scales with it). com_offset: m, each body axis.
+    fluid_scale: factor on each fluid coefficient. air_density: kg/m^3. wind: m/s, each horizontal axis.
+    quat_noise: rad, std of the mocap rotation noise per axis. drop_prob: probability that a mocap frame is
+    dropped (missing from the file; ``frame_num`` and ``time_step`` then skip it).
+    """
+
+    mass_scale: tuple = (0.9, 1.1)
+    com_offset: float = 0.003
+    fluid_scale: tuple = (0.8, 1.2)
+    air_density: tuple = (1.14, 1.26)  # 0-30 C, 0-600 m altitude
+    wind: float = 0.0
+    quat_noise: float = np.radians(0.3)
+    drop_prob: float = 0.0
+
+
+AIR_VISCOSITY = 1.8e-5  # Pa s
+
+
+class Release(NamedTuple):
+    """Release state of one world (MuJoCo z-up frame). qpos (7,), qvel (6,), y_end () m, sign () +-1."""
+
+    qpos: jnp.ndarray
+    qvel: jnp.ndarray
+    y_end: jnp.ndarray
+    sign: jnp.ndarray
+
+
+class Sim(NamedTuple):
+    """Everything needed to simulate one object: compiled models and nominal fluid parameters."""
+
+    name: str
+    mj_model: mujoco.MjModel
+    model: mjx.Model
+    aero: aero.AeroParams
+    profile: Profile
+    ranges: Ranges
+
+
+def build(name: str, ranges: Ranges = Ranges(), mass: float | None = None,
+          track: float | None = None) -> Sim:
+    """MJX model (no built-in fluid) and ellipsoid fluid parameters of one object at sea-level air
+    (``mass``, ``track``: overrides of the object's spec, see ``sims.objects``)."""
+    spec = objects.get(name)
+    m = objects.model(spec, timestep=PHYSICS_DT, integrator="RK4", mass=mass, track=track)
+    p = aero.params_from_model(m, 1, density=1.2, viscosity=AIR_VISCOSITY, wind=np.zeros(3))
+    return Sim(spec.name, m, mjx.put_model(m), p, PROFILES[spec.name], ranges)
+
+
+def _tnormal(key, mean_std, shape=()):
+    mean, std = mean_std
+    return mean + std * jax.random.truncated_normal(key, -TRUNC, TRUNC, shape)
+
+
+def sample_release(key: jax.Array, profile: Profile) -> Release:
+    """Release state of one throw: the joint Gaussian of ``profile`` (standard normals truncated at
+    +-TRUNC), random direction (+-x), a uniformly
+    random orientation and a tumbling angular velocity of random axis and magnitude ``profile.omega``."""
+    ks = jax.random.split(key, 11)
+    sign = jnp.where(jax.random.bernoulli(ks[0]), 1.0, -1.0)
+    z = jax.random.truncated_normal(ks[1], -TRUNC, TRUNC, (7,))
+    x0, z0, y0, y_end, vx, vh, vy = jnp.asarray(profile.mean) + jnp.asarray(profile.chol) @ z
+    z0, vh = z0 * sign, vh * sign
+    q = jax.random.normal(ks[8], (4,))
+    q = q / jnp.maximum(jnp.linalg.norm(q), 1e-6)
+    axis = jax.random.normal(ks[9], (3,))
+    axis = axis / jnp.maximum(jnp.linalg.norm(axis), 1e-6)
+    omega = jnp.maximum(_tnormal(ks[10], profile.omega), 0.0) * axis
+    # dataset (X, Y, Z) -> MuJoCo (x, y, z) = (Z, X, Y)
+    qpos = jnp.concatenate([jnp.stack([z0, x0, y0]), q])
+    qvel = jnp.concatenate([jnp.stack([vh, vx, vy]), omega])
+    return Release(qpos, qvel, y_end, sign)
+
+
+def randomize(key: jax.Array, model: mjx.Model, params: aero.AeroParams, ranges: Ranges):
+    """One world's physics: (model fields dict, AeroParams). Vmap over keys for a batch of worlds.
+
+    Returns only the changed model fields ``body_mass``, ``body_inertia``, ``body_ipos`` so that the
+    batched model can share every other field (see ``batched_model``).
+    """
+    ks = jax.random.split(key, 5)
+    scale = jax.random.uniform(ks[0], (), minval=ranges.mass_scale[0], maxval=ranges.mass_scale[1])
+    offset = jax.random.uniform(ks[1], (3,), minval=-ranges.com_offset, maxval=ranges.com_offset)
+    fluid = jax.random.uniform(ks[2], params.coef.shape, minval=ranges.fluid_scale[0],
+                               maxval=ranges.fluid_scale[1])
+    rho = jax.random.uniform(ks[3], (), minval=ranges.air_density[0], maxval=ranges.air_density[1])
+    wind_xy = jax.random.uniform(ks[4], (2,), minval=-ranges.wind, maxval=ranges.wind)
+    fields = {
+        "body_mass": model.body_mass.at[1].multiply(scale),
+        "body_inertia": model.body_inertia.at[1].multiply(scale),
+        # inertia is kept about the shifted CoM (a <= 3 mm shift changes it by < 2%)
+        "body_ipos": model.body_ipos.at[1].add(offset),
+    }
+    p = params._replace(coef=params.coef * fluid, density=rho, com=params.com + offset,
+                        wind=jnp.concatenate([wind_xy, jnp.zeros(1)]).astype(params.wind.dtype))
+    return fields, p
+
+
+def batched_model(model: mjx.Model, fields: dict):
+    """(model with batched ``fields`` put in, matching vmap in_axes tree) - Playground's pattern."""
+    in_axes = jax.tree_util.tree_map(lambda _: None, model)
+    in_axes = in_axes.tree_replace({k: 0 for k in fields})
+    return model.tree_replace(fields), in_axes
+
+
+def _integrate_free(qpos, qvel, h):
+    """Free-joint position update (as mj_integratePos): qpos (7,), qvel (6,) (angular in body frame), h s."""
+    w = qvel[3:] * h
+    angle = jnp.sqrt(jnp.sum(w * w))
+    half = 0.5 * angle
+    # sin(half)/angle -> 1/2 as angle -> 0; the where keeps the gradient finite too
+    safe = jnp.where(angle > 1e-12, angle, 1.0)
+    axis_scale = jnp.where(angle > 1e-12, jnp.sin(half) / safe, 0.5)
+    dq = jnp.concatenate([jnp.cos(half)[None], w * axis_scale])
+    q = qpos[3:]
+    qw, qx, qy, qz = q
+    dw, dx, dy, dz = dq
+    quat = jnp.stack([qw * dw - qx * dx - qy * dy - qz * dz, qw * dx + qx * dw + qy * dz - qz * dy,
+                      qw * dy - qx * dz + qy * dw + qz * dx, qw * dz + qx * dy - qy * dx + qz * dw])
+    quat = quat / jnp.sqrt(jnp.sum(quat * quat))
+    return jnp.concatenate([qpos[:3] + h * qvel[:3], quat])
+
+
+def rk4_step(model: mjx.Model, params: aero.AeroParams, d: mjx.Data) -> mjx.Data:
+    """One classic RK4 step of ``PHYSICS_DT`` (MuJoCo's RK4 tableau) with the fluid wrench re-evaluated at
+    every stage through ``xfrc_applied`` - what MuJoCo C does with its built-in fluid model. (``mjx.step``
+    would hold an ``xfrc_applied`` set before the step over all four stages, which is 1e-2 m/s per step
+    off for these light bodies, whose added-mass (Munk) moments change quickly with orientation.)"""
+    h = model.opt.timestep
+
+    def accel(qpos, qvel):
+        wrench = aero.free_body_wrench(params, qpos, qvel)
+        dd = d.replace(qpos=qpos, qvel=qvel, xfrc_applied=d.xfrc_applied.at[1].set(wrench))
+        return mjx.forward(model, dd).qacc
+
+    q0, v0 = d.qpos, d.qvel
+    a1 = accel(q0, v0)
+    v2 = v0 + 0.5 * h * a1
+    a2 = accel(_integrate_free(q0, 0.5 * v0, h), v2)
+    v3 = v0 + 0.5 * h * a2
+    a3 = accel(_integrate_free(q0, 0.5 * v2, h), v3)
+    v4 = v0 + h * a3
+    a4 = accel(_integrate_free(q0, v3, h), v4)
+    vel = (v0 + 2.0 * v2 + 2.0 * v3 + v4) / 6.0
+    acc = (a1 + 2.0 * a2 + 2.0 * a3 + a4) / 6.0
+    return d.replace(qpos=_integrate_free(q0, vel, h), qvel=v0 + h * acc, time=d.time + h)
+
+
+def rollout(model: mjx.Model, params: aero.AeroParams, qpos0, qvel0, n_frames: int):
+    """One world from its release: (qpos (F, 7), qvel (F, 6)) at 120 Hz, frame 0 = release state."""
+    d = mjx.make_data(model).replace(qpos=qpos0, qvel=qvel0)
+
+    def physics_step(d, _):
+        return rk4_step(model, params, d), None
+
+    def frame(d, _):
+        d, _ = jax.lax.scan(physics_step, d, None, length=SUBSTEPS)
+        return d, (d.qpos, d.qvel)
+
+    _, (qpos, qvel) = jax.lax.scan(frame, d, None, length=n_frames - 1)
+    return (jnp.concatenate([qpos0[None], qpos]), jnp.concatenate([qvel0[None], qvel]))
+
+
+@jax.jit
+def _rollout_many(model, params, qpos0, qvel0, like):
+    return jax.vmap(rollout, in_axes=(None, 0, 0, 0, None))(model, params, qpos0, qvel0, like.shape[0])
+
+
+def rollout_many(model: mjx.Model, params: aero.AeroParams, qpos0, qvel0, frames: int):
+    """``rollout`` for a batch of worlds sharing one MJX model: params batched (leading axis N),
+    qpos0 (N, 7), qvel0 (N, 6) -> (qpos (N, F, 7), qvel (N, F, 6)). Jitted; recompiles per (N, F)."""
+    return _rollout_many(model, params, qpos0, qvel0, jnp.zeros(frames))
+
+
+def world_ok(qpos, qvel):
+    """(N,) bool: the world stayed finite and within EXPLODE_POS / EXPLODE_VEL over all frames.
+
+    qpos (N, F, 7), qvel (N, F, 6)."""
+    finite = jnp.all(jnp.isfinite(qpos), axis=(1, 2)) & jnp.all(jnp.isfinite(qvel), axis=(1, 2))
+    bounded = (jnp.max(jnp.abs(jnp.nan_to_num(qpos[..., :3], nan=0.0)), axis=(1, 2)) < EXPLODE_POS) & (
+        jnp.max(jnp.abs(jnp.nan_to_num(qvel, nan=0.0)), axis=(1, 2)) < EXPLODE_VEL)
+    return finite & bounded
+
+
+class Batch(NamedTuple):
+    """Simulated worlds (numpy, MuJoCo frame). qpos (N, F, 7), qvel (N, F, 6), y_end (N,), ok (N,) bool,
+    pos_noise (N, F, 3) m and rot_noise (N, F, 3) rad (mocap noise, dataset frame), keep (N, F) bool
+    (frames not dropped by the mocap model)."""
+
+    qpos: np.ndarray
+    qvel: np.ndarray
+    y_end: np.ndarray
+    ok: np.ndarray
+    pos_noise: np.ndarray
+    rot_noise: np.ndarray
+    keep: np.ndarray
+
+
+def n_frames() -> int:
+    return int(round(MAX_FLIGHT * FRAME_HZ)) + 1
+
+
+@jax.jit
+def _simulate(model: mjx.Model, params: aero.AeroParams, profile: Profile, ranges: Ranges, keys, like):
+    n, frames = keys.shape[0], like.shape[0]
+    split = jax.vmap(lambda k: jax.random.split(k, 5))(keys)
+    release = jax.vmap(sample_release, in_axes=(0, None))(split[:, 0], profile)
+    fields, wparams = jax.vmap(randomize, in_axes=(0, None, None, None))(split[:, 1], model, params, ranges)
+    bmodel, axes = batched_model(model, fields)
+    qpos, qvel = jax.vmap(rollout, in_axes=(axes, 0, 0, 0, None))(
+        bmodel, wparams, release.qpos, release.qvel, frames)
+    normal = jax.vmap(lambda k: jax.random.normal(k, (frames, 3)))
+    pos_noise = profile.noise * normal(split[:, 2])
+    rot_noise = ranges.quat_noise * normal(split[:, 3])
+    keep = jax.vmap(lambda k: jax.random.uniform(k, (frames,)))(split[:, 4]) >= ranges.drop_prob
+    return qpos, qvel, release.y_end, world_ok(qpos, qvel), pos_noise, rot_noise, keep
+
+
+def simulate(sim: Sim, keys: jax.Array, frames: int | None = None) -> Batch:
+    """Simulate one world per key (keys (N, 2), see ``world_keys``) -> ``Batch`` (numpy).
+
+    Jitted once per (object geometry, N, frames): masses, profiles and ranges are traced arguments, so
+    changing them does not recompile. Cost on 2 CPU cores: ~30 s to compile, then ~10 s per 512 throws.
+    """
+    frames = n_frames() if frames is None else frames
+    profile = Profile(*(jnp.asarray(x, jnp.float32) for x in sim.profile))
+    ranges = Ranges(*(jnp.asarray(x, jnp.float32) for x in sim.ranges))
+    out = _simulate(sim.model, sim.aero, profile, ranges, keys, jnp.zeros(frames))
+    return Batch(*(np.asarray(x) for x in out))
+
+
+def world_keys(seed: int, start: int, n: int) -> jax.Array:
+    """Keys of worlds start..start+n-1: fold_in(PRNGKey(seed), index), so a world does not depend on the
+    chunking."""
+    base = jax.random.PRNGKey(seed)
+    return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(start, start + n))
+
+
+def _quat_mul(a, b):
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
+
+
+def _rotvec_quat(r):
+    angle = np.linalg.norm(r, axis=-1, keepdims=True)
+    half = 0.5 * angle
+    scale = np.where(angle > 1e-12, np.sin(half) / np.maximum(angle, 1e-12), 0.5)
+    return np.concatenate([np.cos(half), r * scale], -1)
+
+
+def to_dataset(qpos: np.ndarray) -> tuple:
+    """MuJoCo z-up free-joint qpos (..., 7) -> dataset y-up (position (..., 3), quaternion (..., 4) wxyz)."""
+    pos = qpos[..., :3] @ _C.T
+    quat = _quat_mul(np.broadcast_to(_QC, qpos[..., 3:].shape), qpos[..., 3:])
+    return pos, quat / np.linalg.norm(quat, axis=-1, keepdims=True)
+
+
+def flight_end(pos_y: np.ndarray, y_end: float) -> int:
+    """Number of frames of free flight: up to the last frame above ``y_end`` after the apex (>= apex+1)."""
+    apex = int(np.argmax(pos_y))
+    below = np.flatnonzero(pos_y[apex:] < y_end)
+    return len(pos_y) if below.size == 0 else apex + int(below[0])
+
+
+def trajectories(batch: Batch, min_frames: int = 12) -> list:
+    """Trimmed, noisy trajectories of the good worlds: list of (index, dict of npz fields) in dataset frame.
+
+    A world is skipped (index reported in the second return value) when it is not ``ok`` or its flight is
+    shorter than ``min_frames``.
+    """
+    out, bad = [], []
+    pos, quat = to_dataset(batch.qpos.astype(np.float64))
+    for i in range(len(pos)):
+        if not batch.ok[i]:
+            bad.append(i)
+            continue
+        end = flight_end(pos[i, :, 1], float(batch.y_end[i]))
+        keep = np.flatnonzero(batch.keep[i, :end] | (np.arange(end) == 0))
+        if len(keep) < min_frames:
+            bad.append(i)
+            continue
+        p = pos[i, keep] + batch.pos_noise[i, keep]
+        q = _quat_mul(quat[i, keep], _rotvec_quat(batch.rot_noise[i, keep]))
+        q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        out.append((i, {"frame_num": keep.astype(np.float32),
+                        "time_step": (keep / FRAME_HZ).astype(np.float32),
+                        "position": p.astype(np.float32), "quaternion": q.astype(np.float32)}))
+    return out, bad
+
+
+def folder_name(object_name: str, n: int) -> str:
+    return f"trimmed_{objects.get(object_name).file_name}_{n}"
+
+
+def write_npz(path: str, fields: dict) -> None:
+    """Write one trajectory atomically (temp file in the same folder, then rename)."""
+    folder = os.path.dirname(path)
+    fd, tmp = tempfile.mkstemp(suffix=".npz.tmp", dir=folder)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **fields)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def simulate_to_dir(object_name: str, n: int, out: str, seed: int = 0, ranges: Ranges = Ranges(),
+                    chunk: int = CHUNK, progress: bool = True, log=print) -> dict:
+    """Simulate ``n`` good throws and write them under ``out/trimmed_<Object>_<n>/``.
+
+    Worlds that go non-finite or explode are dropped (reported) and replaced by further worlds, so exactly
+    ``n`` files are written, numbered 0..n-1. Returns a summary dict, also written as ``_sim.json``
+    in the folder (its presence marks the folder complete).
+    """
+    sim = build(object_name, ranges)
+    name = objects.get(object_name).file_name
+    folder = os.path.join(out, folder_name(object_name, n))
+    os.makedirs(folder, exist_ok=True)
+    chunk = min(chunk, n)
+    written, tried, dropped = 0, 0, []
+    t0 = time.time()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=n, desc=f"{name} throws", unit="throw", file=sys.stderr)
+    while written < n:
+        if tried > 4 * n + chunk:
+            raise RuntimeError(f"{object_name}: too many bad worlds ({len(dropped)} of {tried})")
+        batch = simulate(sim, world_keys(seed, tried, chunk))
+        trajs, bad = trajectories(batch)
+        for i in bad:
+            dropped.append(tried + i)
+            if not batch.ok[i]:
+                log(f"dropped world {tried + i}: non-finite or exploded state")
+        for _, fields in trajs:
+            if written == n:
+                break
+            write_npz(os.path.join(folder, f"trimmed_{name}_{written}.npz"), fields)
+            written += 1
+            if bar is not None:
+                bar.update(1)
+        tried += chunk
+    if bar is not None:
+        bar.close()
+    summary = {"object": name, "n": n, "seed": seed, "worlds_simulated": tried, "dropped": dropped,
+               "ranges": ranges._asdict(), "physics_dt": PHYSICS_DT, "integrator": "RK4",
+               "seconds": round(time.time() - t0, 2), "quaternion_order": "w,x,y,z", "up_axis": "y"}
+    with open(os.path.join(folder, "_sim.json.tmp"), "w") as f:
+        json.dump(summary, f, indent=1, default=float)
+    os.replace(os.path.join(folder, "_sim.json.tmp"), os.path.join(folder, "_sim.json"))
+    return summary
+
+
+def ensure_dataset(object_name: str, n: int, root: str, seed: int = 0) -> str:
+    """A dataset root in the real layout holding ``trimmed_<Object>_<n>/`` with n simulated throws.
+
+    Simulates and writes only if ``root/trimmed_<Object>_<n>/_sim.json`` is missing, names another seed, or
+    files are missing (a cache: the second call returns at once). Returns ``root``.
+    Cost on 2 CPU cores (JAX CPU): about 20 s of compilation plus ~XX s per 512 throws.
+    """
+    folder = os.path.join(root, folder_name(object_name, n))
+    name = objects.get(object_name).file_name
+    marker = os.path.join(folder, "_sim.json")
+    if os.path.exists(marker):
+        with open(marker) as f:
+            info = json.load(f)
+        complete = all(os.path.exists(os.path.join(folder, f"trimmed_{name}_{i}.npz")) for i in range(n))
+        if info.get("seed") == seed and info.get("n") == n and complete:
+            return root
+        os.remove(marker)
+    simulate_to_dir(object_name, n, root, seed=seed)
+    return root
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description="Simulate throws with MJX into the dataset's npz layout.")
+    ap.add_argument("--object", required=True, choices=objects.NAMES)
+    ap.add_argument("--n", type=int, default=4096)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--wind", type=float, default=0.0, help="max horizontal wind per axis, m/s")
+    ap.add_argument("--drop-prob", type=float, default=0.0, help="mocap dropped-frame probability")
+    ap.add_argument("--chunk", type=int, default=CHUNK)
+    args = ap.parse_args(argv)
+    ranges = Ranges(wind=args.wind, drop_prob=args.drop_prob)
+    s = simulate_to_dir(args.object, args.n, args.out, args.seed, ranges, chunk=args.chunk)
+    print(json.dumps({k: s[k] for k in ("object", "n", "worlds_simulated", "seconds")}),
+          f"dropped={len(s['dropped'])}")
+
+
+if __name__ == "__main__":
+    main()

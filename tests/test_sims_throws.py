@@ -1,0 +1,150 @@
+"""sims.throws: writer -> core loader round trip, cache, determinism, randomisation ranges, bad worlds."""
+import glob
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxnae import data
+from sims import throws
+
+N = 6
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory):
+    root = str(tmp_path_factory.mktemp("sim"))
+    summary = throws.simulate_to_dir("banana", N, root, seed=0, progress=False)
+    return root, summary
+
+
+def _arrays(root):
+    out = []
+    for path in sorted(glob.glob(os.path.join(root, "trimmed_Banana_6", "*.npz"))):
+        with np.load(path) as z:
+            out.append({k: z[k] for k in z.files})
+    return out
+
+
+def test_layout_and_core_loader_round_trip(written):
+    root, summary = written
+    folder = os.path.join(root, "trimmed_Banana_6")
+    names = sorted(os.listdir(folder))
+    assert names == sorted([f"trimmed_Banana_{i}.npz" for i in range(N)] + ["_sim.json"])
+    assert not glob.glob(os.path.join(folder, "*.tmp"))
+    assert data.available_objects(root) == ["Banana"]
+    raws, skipped = data.load_object(root, "Banana")
+    assert len(raws) == N and not skipped
+    for raw in raws:
+        with np.load(raw.path) as z:
+            assert sorted(z.files) == ["frame_num", "position", "quaternion", "time_step"]
+            assert all(z[k].dtype == np.float32 for k in z.files)
+            np.testing.assert_allclose(np.diff(z["frame_num"]), 1.0)
+        np.testing.assert_allclose(np.diff(raw.t), 1 / 120, atol=1e-5)
+        np.testing.assert_allclose(np.linalg.norm(raw.quaternion, axis=1), 1.0, atol=1e-5)
+        # y up: a parabola fit of the height gives about -g (air and noise change it a little)
+        acc = 2 * np.polyfit(raw.t, raw.position[:, 1], 2)[0]
+        assert -11.5 < acc < -8.0
+        assert 0.3 < raw.position[0, 1] < 2.0 and raw.position[:, 1].max() > raw.position[0, 1]
+        assert len(raw.t) >= data.MIN_FRAMES
+    assert summary["quaternion_order"] == "w,x,y,z"
+
+
+def test_seed_determinism(written, tmp_path):
+    root, _ = written
+    again = throws.simulate_to_dir("banana", N, str(tmp_path / "same"), seed=0, progress=False)
+    other = throws.simulate_to_dir("banana", N, str(tmp_path / "other"), seed=1, progress=False)
+    a, b, c = _arrays(root), _arrays(str(tmp_path / "same")), _arrays(str(tmp_path / "other"))
+    for x, y in zip(a, b):
+        for k in x:
+            np.testing.assert_array_equal(x[k], y[k])
+    assert not np.allclose(a[0]["position"][:5], c[0]["position"][:5])
+    assert again["worlds_simulated"] == other["worlds_simulated"] == N
+
+
+def test_ensure_dataset_caches(written):
+    root, _ = written
+    folder = os.path.join(root, "trimmed_Banana_6")
+    stamp = {f: os.path.getmtime(os.path.join(folder, f)) for f in os.listdir(folder)}
+    assert throws.ensure_dataset("banana", N, root, seed=0) == root
+    assert stamp == {f: os.path.getmtime(os.path.join(folder, f)) for f in os.listdir(folder)}
+    os.remove(os.path.join(folder, "trimmed_Banana_3.npz"))  # incomplete -> simulated again
+    throws.ensure_dataset("banana", N, root, seed=0)
+    assert os.path.exists(os.path.join(folder, "trimmed_Banana_3.npz"))
+    with open(os.path.join(folder, "_sim.json")) as f:
+        assert json.load(f)["seed"] == 0
+
+
+def test_randomisation_stays_in_ranges():
+    sim = throws.build("bottle", throws.Ranges(wind=2.0))
+    keys = throws.world_keys(5, 0, 4000)
+    fields, p = jax.jit(jax.vmap(throws.randomize, in_axes=(0, None, None, None)))(
+        keys, sim.model, sim.aero, sim.ranges)
+    r = sim.ranges
+    m0 = float(sim.model.body_mass[1])
+    scale = np.asarray(fields["body_mass"][:, 1]) / m0
+    assert scale.min() >= r.mass_scale[0] - 1e-6 and scale.max() <= r.mass_scale[1] + 1e-6
+    np.testing.assert_allclose(np.asarray(fields["body_inertia"][:, 1]) / np.asarray(sim.model.body_inertia[1]),
+                               np.repeat(scale[:, None], 3, 1), rtol=1e-5)
+    off = np.asarray(fields["body_ipos"][:, 1]) - np.asarray(sim.model.body_ipos[1])
+    assert np.abs(off).max() <= r.com_offset + 1e-6
+    np.testing.assert_allclose(np.asarray(p.com), np.asarray(fields["body_ipos"][:, 1]), atol=1e-7)
+    ratio = np.asarray(p.coef) / np.asarray(sim.aero.coef)
+    assert ratio.min() >= r.fluid_scale[0] - 1e-6 and ratio.max() <= r.fluid_scale[1] + 1e-6
+    rho = np.asarray(p.density)
+    assert rho.min() >= r.air_density[0] and rho.max() <= r.air_density[1]
+    wind = np.asarray(p.wind)
+    assert np.abs(wind[:, :2]).max() <= 2.0 and np.all(wind[:, 2] == 0) and wind[:, :2].std() > 0.5
+    # release: mean + chol @ z with |z_i| <= TRUNC, a random direction along +-x
+    prof = throws.Profile(*(jnp.asarray(x, jnp.float32) for x in sim.profile))
+    rel = jax.jit(jax.vmap(throws.sample_release, in_axes=(0, None)))(keys, prof)
+    mean, chol = np.array(sim.profile.mean), np.array(sim.profile.chol)
+    bound = throws.TRUNC * np.abs(chol).sum(1) + 1e-4
+    sign = np.asarray(rel.sign)
+    qpos, qvel = np.asarray(rel.qpos), np.asarray(rel.qvel)
+    vec = np.stack([qpos[:, 1], qpos[:, 0] * sign, qpos[:, 2], np.asarray(rel.y_end), qvel[:, 1],
+                    qvel[:, 0] * sign, qvel[:, 2]], 1)
+    assert np.all(np.abs(vec - mean) <= bound)
+    assert 0.45 < np.mean(sign > 0) < 0.55
+    np.testing.assert_allclose(np.linalg.norm(qpos[:, 3:], axis=1), 1.0, atol=1e-5)
+    omega = np.linalg.norm(qvel[:, 3:], axis=1)
+    lo, sd = sim.profile.omega
+    assert omega.max() <= lo + throws.TRUNC * sd + 1e-3
+
+
+def test_bad_worlds_are_dropped_never_written():
+    n, f = 4, 30
+    t = np.arange(f) / 120.0
+    qpos = np.zeros((n, f, 7), np.float32)
+    qpos[..., 3] = 1.0
+    qpos[:, :, 0] = 6.0 * t  # along +x at 6 m/s, up at 5 m/s
+    qpos[:, :, 2] = 1.0 + 5.0 * t - 4.905 * t**2
+    qvel = np.zeros((n, f, 6), np.float32)
+    qpos[1, 10, 2] = np.nan
+    qvel[2, 20, 4] = 1e4  # explodes
+    ok = np.asarray(throws.world_ok(jnp.asarray(qpos), jnp.asarray(qvel)))
+    assert ok.tolist() == [True, False, False, True]
+    batch = throws.Batch(qpos, qvel, np.full(n, 0.5), ok, np.zeros((n, f, 3)), np.zeros((n, f, 3)),
+                         np.ones((n, f), bool))
+    good, bad = throws.trajectories(batch)
+    assert [i for i, _ in good] == [0, 3] and bad == [1, 2]
+    pos = good[0][1]["position"]
+    np.testing.assert_allclose(pos[:, 1], qpos[0, :, 2], atol=1e-6)  # dataset y = MuJoCo z
+    np.testing.assert_allclose(pos[:, 2], qpos[0, :, 0], atol=1e-6)  # dataset z = MuJoCo x
+
+
+def test_dropped_frames_option():
+    n, f = 1, 40
+    qpos = np.zeros((n, f, 7), np.float32)
+    qpos[..., 3] = 1.0
+    qpos[0, :, 2] = 1.0 + np.sin(np.linspace(0, 3, f))
+    keep = np.ones((n, f), bool)
+    keep[0, [5, 17]] = False
+    batch = throws.Batch(qpos, np.zeros((n, f, 6)), np.zeros(n), np.ones(n, bool), np.zeros((n, f, 3)),
+                         np.zeros((n, f, 3)), keep)
+    (_, fields), = throws.trajectories(batch)[0]
+    assert 5 not in fields["frame_num"] and 17 not in fields["frame_num"]
+    np.testing.assert_allclose(fields["time_step"], fields["frame_num"] / 120, rtol=1e-6)
