@@ -11,7 +11,8 @@ Statistics of one trajectory (dataset frame, y up):
   (first hit within 1 cm), s - the evaluation's own code.
 
 ``python -m sims.fidelity --n 256 --report docs/simulation_fidelity.md`` writes the table and the plots
-``docs/figures/sim_<object>.png``; ``--tune`` first fits each object's total mass to the real |a - g|.
+``docs/figures/sim_<object>.png``; ``--tune all`` first fits each object's mass (range) and tracked point (|a - g|),
+``--tune track`` the tracked point only. The fitted values are then written into ``sims/objects.py`` by hand.
 """
 from __future__ import annotations
 
@@ -110,17 +111,26 @@ def _bisect(f, lo: float, hi: float, target: float, increasing: bool, iters: int
     return 0.5 * (lo + hi)
 
 
-def tune(object_name: str, real: dict, n: int = 128, iters: int = 6, log=print) -> tuple:
+TRACK_RANGE = (-12.0, 1.0)
+
+
+def tune(object_name: str, real: dict, n: int = 128, iters: int = 6, log=print, mass: bool = True) -> tuple:
     """(mass kg, track) fitted to the real means: the mass by bisection on log mass so that the mean range
-    matches (drag shortens throws, less so for heavier bodies), then ``track`` in [0, 1] so that the
-    mean |a - g| matches (the tracked point's circling of the CoM dominates it)."""
+    matches (drag shortens throws, less so for heavier bodies), then ``track`` in ``TRACK_RANGE`` so that
+    the mean |a - g| matches (the tracked point's circling of the CoM dominates it; track < 0 puts the
+    tracked point beyond the geometric centre, as surface markers can be). ``mass=False`` keeps the
+    spec's mass."""
     mean = lambda trajs, fn: float(np.mean([fn(t, p) for t, p in trajs]))
     rng = lambda t, p: float(np.linalg.norm((p[-1] - p[0])[[0, 2]]))
-    log_mass = _bisect(lambda lm: mean(sim_trajectories(object_name, n, mass=float(np.exp(lm))), rng),
-                       np.log(0.01), np.log(1.0), real["range"][0], True, iters, log, f"{object_name} log mass")
-    mass = float(np.exp(log_mass))
-    track = _bisect(lambda tr: mean(sim_trajectories(object_name, n, mass=mass, track=tr), accel_excess),
-                    0.0, 1.0, real["accel"][0], False, iters, log, f"{object_name} track")
+    if mass:
+        log_mass = _bisect(lambda lm: mean(sim_trajectories(object_name, n, mass=float(np.exp(lm))), rng),
+                           np.log(0.01), np.log(1.0), real["range"][0], True, iters, log, f"{object_name} log mass")
+        m = float(np.exp(log_mass))
+    else:
+        m = objects.get(object_name).mass
+    track = _bisect(lambda tr: mean(sim_trajectories(object_name, n, mass=m, track=tr), accel_excess),
+                    *TRACK_RANGE, real["accel"][0], False, iters + 1, log, f"{object_name} track")
+    mass = m
     return mass, float(track)
 
 
@@ -175,7 +185,8 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--objects", nargs="*", default=list(objects.NAMES))
     ap.add_argument("--n", type=int, default=256, help="simulated throws per object")
-    ap.add_argument("--tune", action="store_true", help="fit each object's mass to the real |a-g| first")
+    ap.add_argument("--tune", choices=("all", "track"), default=None,
+                    help="first fit each object's mass (to the range) and track (to |a-g|), or track only")
     ap.add_argument("--profiles", action="store_true", help="print real release profiles and stop")
     ap.add_argument("--report", default=None, help="markdown file for the table")
     ap.add_argument("--figures", default="docs/figures")
@@ -193,7 +204,7 @@ def main(argv=None) -> None:
         rs = summarize(real)
         mass = track = None
         if args.tune:
-            mass, track = tune(name, rs)
+            mass, track = tune(name, rs, mass=args.tune == "all")
             print(f"{name}: tuned mass {mass:.4f} kg, track {track:.3f}", flush=True)
         sim = sim_trajectories(name, args.n, mass=mass, track=track)
         ss = summarize(sim)

@@ -16,10 +16,16 @@ Where the numbers come from (paper: /work/shared/paper/*.tex; data: the dev spli
   is taken to be a green bell pepper (~9 cm) with a stem (assumption: the paper does not say what it is);
   Paige is taken to be a ~20 cm doll (head, torso, legs); the bottle is a 0.5 l PET bottle (r 3.3 cm,
   20 cm tall) with 0.25 kg of water frozen in its lower half (sloshing is not modelled).
-* Masses are *fitted*: the total mass of each object was tuned (``sims/fidelity.py``) so that the mean
-  non-gravitational acceleration |a - g| of simulated throws matches the real dev data; the per-geom mass
-  split (which sets the CoM offset and the inertia) is an assumption stated per object below. The tuned
-  values are plausible for PU foam (~20-150 kg/m^3 apparent density) and a half-full bottle (~0.27 kg).
+* Masses are *fitted* (``python -m sims.fidelity --tune all``): the total mass of each object is the one
+  whose simulated throws have the real dev data's mean range (drag shortens a throw, less so for a heavier
+  body); the per-geom mass split (which sets the CoM offset and the inertia) is an assumption stated per
+  object below. Fitted: banana 90 g, bamboo 213 g, green 72 g, gourd 198 g, Paige 120 g, bottle 673 g.
+  These are heavier than hollow PU foam would suggest (dense PU "fake vegetables" are 0.3-0.6 g/cm^3),
+  and the bottle's 673 g points to a ~1 l bottle half full rather than 0.5 l; the MJCF sizes are kept, so
+  the masses are "what makes MuJoCo's ellipsoid drag on these shapes match the data".
+* The tracked point (``ObjectSpec.track``) is fitted too (``--tune track``): the mocap reports a marker
+  centroid, not the CoM, and on a tumbling body the difference circles at the tumbling rate; that is what
+  dominates the data's |a - g|.
 * Fluid coefficients are MuJoCo's defaults (blunt 0.5, slender 0.25, angular 1.5, Kutta 1.0,
   Magnus 1.0) unless the object lists others.
 """
@@ -92,41 +98,47 @@ def _arc(n: int, radius: float, span_deg: float, seg_r, shares) -> tuple:
 
 OBJECTS: dict[str, ObjectSpec] = {
     "banana": ObjectSpec(
-        "banana", "Banana", 0.045,
+        "banana", "Banana", 0.0898,
         _arc(3, 0.16, 75.0, (0.016, 0.019, 0.014), (0.36, 0.42, 0.22)),
+        track=0.102,
         note="PU banana, 20 cm chord on a 16 cm-radius arc; the stem end (-x) heavier than the tip.",
     ),
     "bamboo": ObjectSpec(
-        "bamboo", "Bamboo", 0.075,
+        "bamboo", "Bamboo", 0.2129,
         (Geom("capsule", (0.016, 0.07), (-0.08, 0.0, 0.0), (0.0, 0.0, 0.0), 0.6, (1.0, 0.0, 0.0)),
          Geom("capsule", (0.013, 0.07), (0.08, 0.0, 0.0), (0.0, 0.0, 0.0), 0.4, (1.0, 0.0, 0.0))),
+        track=-0.668,
         note="PU bamboo stick, 32 cm, tapered from r 1.6 to 1.3 cm; thick end heavier.",
     ),
     "green": ObjectSpec(
-        "green", "Green", 0.022,
+        "green", "Green", 0.0723,
         (Geom("ellipsoid", (0.045, 0.042, 0.05), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.9),
          Geom("capsule", (0.008, 0.015), (0.0, 0.004, 0.06), (10.0, 0.0, 0.0), 0.1)),
+        track=-9.004,
         note="assumed a PU green bell pepper, 9 x 8.4 x 10 cm, with an off-axis stem.",
     ),
     "gourd": ObjectSpec(
-        "gourd", "Gourd", 0.085,
+        "gourd", "Gourd", 0.1981,
         _arc(3, 0.40, 30.0, (0.021, 0.026, 0.018), (0.34, 0.46, 0.20)),
+        track=-1.16,
         note="PU bitter gourd, 25 cm, r up to 2.6 cm, tapered and gently curved (40 cm arc radius).",
     ),
     "paige": ObjectSpec(
-        "paige", "Paige", 0.09,
+        "paige", "Paige", 0.1197,
         (Geom("sphere", (0.035,), (0.0, 0.0, 0.075), (0.0, 0.0, 0.0), 0.35),
          Geom("ellipsoid", (0.035, 0.025, 0.045), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.45),
          Geom("capsule", (0.015, 0.03), (0.0, 0.0, -0.08), (0.0, 0.0, 0.0), 0.20)),
+        track=-2.09,
         note="assumed a ~22 cm toy figure: big head (r 3.5 cm), torso, legs; head-heavy.",
     ),
     "bottle": ObjectSpec(
-        "bottle", "Bottle", 0.27,
+        "bottle", "Bottle", 0.6732,
         (Geom("cylinder", (0.033, 0.05), (0.0, 0.0, -0.05), (0.0, 0.0, 0.0), 0.93),
          Geom("cylinder", (0.033, 0.035), (0.0, 0.0, 0.035), (0.0, 0.0, 0.0), 0.04),
          Geom("capsule", (0.013, 0.015), (0.0, 0.0, 0.085), (0.0, 0.0, 0.0), 0.03)),
-        note="0.5 l PET bottle (r 3.3 cm, 20 cm) with 0.25 kg of water rigidly in the lower half "
-             "(no sloshing); CoM 4.6 cm below the centre.",
+        track=-0.121,
+        note="PET bottle (r 3.3 cm, 20 cm) with its water rigidly in the lower half (no sloshing: "
+             "an assumption the bottle's real throws violate); 93% of the mass in the lower half.",
     ),
 }
 

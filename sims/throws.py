@@ -505,7 +505,8 @@ def ensure_dataset(object_name: str, n: int, root: str, seed: int = 0) -> str:
 
     Simulates and writes only if ``root/trimmed_<Object>_<n>/_sim.json`` is missing, names another seed, or
     files are missing (a cache: the second call returns at once). Returns ``root``.
-    Cost on 2 CPU cores (JAX CPU): about 20 s of compilation plus ~XX s per 512 throws.
+    Cost on 2 shared CPU cores (JAX CPU, measured for banana): about 30 s to compile (once per process and
+    object) plus about 6-10 s per 512 throws, so n=512 takes under a minute; n=4096 about 2 minutes.
     """
     folder = os.path.join(root, folder_name(object_name, n))
     name = objects.get(object_name).file_name
