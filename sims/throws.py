@@ -365,7 +365,7 @@ def simulate(sim: Sim, keys: jax.Array, frames: int | None = None) -> Batch:
     """Simulate one world per key (keys (N, 2), see ``world_keys``) -> ``Batch`` (numpy).
 
     Jitted once per (object geometry, N, frames): masses, profiles and ranges are traced arguments, so
-    changing them does not recompile. Cost on 2 CPU cores: ~30 s to compile, then ~10 s per 512 throws.
+    changing them does not recompile. Cost on 2 CPU cores: ~15-30 s to compile, then ~5-10 s per 512 throws.
     """
     frames = n_frames() if frames is None else frames
     profile = Profile(*(jnp.asarray(x, jnp.float32) for x in sim.profile))
@@ -505,8 +505,8 @@ def ensure_dataset(object_name: str, n: int, root: str, seed: int = 0) -> str:
 
     Simulates and writes only if ``root/trimmed_<Object>_<n>/_sim.json`` is missing, names another seed, or
     files are missing (a cache: the second call returns at once). Returns ``root``.
-    Cost on 2 shared CPU cores (JAX CPU, measured for banana): about 30 s to compile (once per process and
-    object) plus about 6-10 s per 512 throws, so n=512 takes under a minute; n=4096 about 2 minutes.
+    Cost on 2 shared CPU cores (JAX CPU, measured for banana): n=512 takes ~25 s in all (~15 s compiling,
+    once per process and object, plus ~5-10 s per 512 throws); n=4096 about 1-1.5 minutes.
     """
     folder = os.path.join(root, folder_name(object_name, n))
     name = objects.get(object_name).file_name
