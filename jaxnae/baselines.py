@@ -13,6 +13,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxnae import linalg
+
 from jaxnae.data import GRAVITY
 
 NEWTON_WINDOW = 10  # frames
@@ -29,7 +31,7 @@ def newton_fit(t, position, mask, k, window: int = NEWTON_WINDOW):
     y = position[idx] - position[k] - 0.5 * g * tau[:, None] ** 2
     basis = jnp.stack([jnp.ones_like(tau), tau], axis=-1)  # [W, 2]
     normal = (basis * w[:, None]).T @ basis + 1e-12 * jnp.eye(2)
-    coef = jnp.linalg.solve(normal, (basis * w[:, None]).T @ y)
+    coef = linalg.spd_solve(normal, (basis * w[:, None]).T @ y)
     return position[k] + coef[0], coef[1]
 
 

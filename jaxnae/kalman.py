@@ -13,7 +13,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax.scipy.linalg import cho_factor, cho_solve, solve_triangular
+
+from jaxnae import linalg
 
 Array = jax.Array
 
@@ -97,7 +98,7 @@ def update(
     residual = z - C @ m
     S = _sym(C @ P @ C.T + R)
     # S symmetric => Kᵀ = S⁻¹ C P.
-    K = cho_solve(cho_factor(S, lower=True), C @ P).T
+    K = linalg.cho_solve(linalg.cholesky(S), C @ P).T
     mean = m + K @ residual
     IKC = jnp.eye(P.shape[-1], dtype=P.dtype) - K @ C
     cov = _sym(IKC @ P @ IKC.T + K @ R @ K.T)
@@ -106,8 +107,8 @@ def update(
 
 def _whiten(x: Array, belief: Gaussian) -> tuple[Array, Array]:
     """Return ``(L⁻¹ (x - m), L)`` with ``P = L Lᵀ``."""
-    L = jnp.linalg.cholesky(belief.cov)
-    w = solve_triangular(L, x - belief.mean, lower=True)
+    L = linalg.cholesky(belief.cov)
+    w = linalg.solve_lower(L, x - belief.mean)
     return w, L
 
 

@@ -75,14 +75,14 @@ def initial_belief(config: FilterConfig, state0) -> kalman.Gaussian:
     return kalman.Gaussian(state0, jnp.diag(std**2))
 
 
-def _filter_step(params: NAEDFParams, config: FilterConfig, belief, dt, acceleration, hidden, position, observed):
-    """Predict over dt, then fuse NAE's acceleration and, if ``observed``, the measured position."""
+def _filter_step(params: NAEDFParams, config: FilterConfig, belief, dt, acceleration, hidden, position=None):
+    """Predict over dt, then fuse NAE's acceleration and, if given, the measured position [3]."""
     belief = kalman.predict(belief, kalman.constant_acceleration_transition(dt), process_noise(params, config))
     r_acc = measurement_noise(params, config, hidden)
-    acc_only, _ = kalman.update(belief, acceleration, _ACC, r_acc)
+    if position is None:
+        return kalman.update(belief, acceleration, _ACC, r_acc)[0]
     r_joint = jax.scipy.linalg.block_diag(config.position_std**2 * jnp.eye(3, dtype=r_acc.dtype), r_acc)
-    both, _ = kalman.update(belief, jnp.concatenate([position, acceleration]), _POS_ACC, r_joint)
-    return jax.tree.map(lambda a, b: jnp.where(observed, a, b), both, acc_only)
+    return kalman.update(belief, jnp.concatenate([position, acceleration]), _POS_ACC, r_joint)[0]
 
 
 def filter_observed(params: NAEDFParams, config: FilterConfig, states, positions, dts, forced: nae.Rollout):
@@ -96,7 +96,7 @@ def filter_observed(params: NAEDFParams, config: FilterConfig, states, positions
 
     def body(belief, inputs):
         dt, acc, hidden, position = inputs
-        belief = _filter_step(params, config, belief, dt, acc, hidden, position, True)
+        belief = _filter_step(params, config, belief, dt, acc, hidden, position)
         return belief, belief
 
     inputs = (dts[:-1], forced.state[:-1, 6:9], forced.hidden[:-1], positions[1:])
@@ -119,7 +119,7 @@ def predict_from(params: NAEDFParams, config: FilterConfig, filtered: kalman.Gau
 
     def body(belief, inputs):
         dt, acc, hidden = inputs
-        belief = _filter_step(params, config, belief, dt, acc, hidden, jnp.zeros(3, dts.dtype), False)
+        belief = _filter_step(params, config, belief, dt, acc, hidden)
         return belief, belief
 
     start = jax.tree.map(lambda x: x[k], filtered)

@@ -19,6 +19,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxnae import linalg
+
 CAUSAL_WINDOW = 15  # frames (0.125 s at 120 Hz)
 CENTRED_HALF_WINDOW = 7  # frames each side
 _RIDGE = 1e-10  # on the velocity and acceleration coefficients, only matters with < 3 frames
@@ -47,7 +49,7 @@ def local_quadratic_states(t, position, mask, before: int, after: int):
         normal = (basis * w[:, None]).T @ basis + jnp.diag(jnp.array([0.0, _RIDGE, _RIDGE], t.dtype))
         # relative to frame k, so float32 keeps sub-millimetre resolution
         rhs = (basis * w[:, None]).T @ (position[idx] - position[k])  # [3, 3]: coefficient × axis
-        coef = jnp.linalg.solve(normal + 1e-12 * jnp.eye(3, dtype=t.dtype), rhs)
+        coef = linalg.spd_solve(normal + 1e-12 * jnp.eye(3, dtype=t.dtype), rhs)
         coef = coef.at[0].add(position[k])
         # a padded frame gets zeros: its window may hold a single far-away frame, an ill-posed fit
         return jnp.where(mask[k] > 0, coef.reshape(9), 0.0)  # (c0 xyz, c1 xyz, c2 xyz)
