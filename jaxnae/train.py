@@ -288,9 +288,13 @@ def load_training_data(config: Config):
     return train, val, skipped
 
 
-def run(config: Config, resume: bool = False, progress: bool = True, time_limit_s: float = 0.0) -> dict:
-    """Train to ``config.epochs`` (or until ``time_limit_s`` of wall time, if > 0, then stop cleanly so that
-    ``resume`` continues), writing into ``config.out``; returns the last epoch's metrics."""
+def run(config: Config, resume: bool = False, progress: bool = True, time_limit_s: float = 0.0,
+        target_lt_s: float = 0.0) -> dict:
+    """Train to ``config.epochs``, writing into ``config.out``; returns the last epoch's metrics.
+
+    Stops cleanly earlier (``resume`` continues) after ``time_limit_s`` of wall time, or once a validation
+    Leading Time reaches ``target_lt_s``, where these are > 0.
+    """
     from tqdm import tqdm
 
     os.makedirs(config.out, exist_ok=True)
@@ -346,6 +350,9 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
             f.write(json.dumps(row) + "\n")
         bar.set_postfix(loss=f"{out['loss']:.4g}", val_lt=f"{best['val_leading_time_s']:.3f}")
         bar.update(1)
+        if 0 < target_lt_s <= row.get("val_leading_time_s", -1.0):
+            row["elapsed_s"] = time.perf_counter() - began
+            break
     bar.close()
     return row
 

@@ -1,0 +1,201 @@
+"""Training speed: throws per second through a training step, and time to reach a validation Leading Time.
+
+    python -m benchmarks.train_throughput --data DIR --object Banana --json OUT.json [--torch] [--time-to-lt 0.25]
+
+Rows of OUT.json (``{"machine": …, "date": …, "rows": [...]}``):
+- ``{"impl": "jaxnae", "model": "nae"|"nae_df", "device", "batch", "throws_per_s", "epoch_s", "compile_s"}``:
+  median over ``--epochs`` timed epochs after one warm-up epoch (which includes compilation);
+- ``{"impl": "torch", …}`` with ``--torch`` where PyTorch is installed: the same architecture (FC+tanh encoder,
+  2 × 128 LSTM, FC decoder), the same teacher-forced pass plus ``splits`` free-running rollouts to the end of
+  each throw, MSE, Adam, run eagerly the way a PyTorch training loop runs;
+- with ``--time-to-lt T``: ``{"impl": "jaxnae", "kind": "time_to_lt", "target_s": T, "reached_s": wall seconds
+  or null, "epochs": …}`` from a full training run that stops once validation Leading Time ≥ T.
+A markdown table is written next to the JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import statistics
+import tempfile
+import time
+
+import jax
+import numpy as np
+
+from jaxnae import data, train
+
+
+def _machine() -> dict:
+    dev = jax.devices()[0]
+    return {"platform": dev.platform, "device": getattr(dev, "device_kind", str(dev)), "cpus": os.cpu_count(),
+            "host": platform.processor() or platform.machine(), "jax": jax.__version__}
+
+
+def jax_rows(config: train.Config, epochs: int) -> list:
+    train_ds, _, _ = train.load_training_data(config)
+    prepared = train.prepare(train_ds.trajectories)
+    n = int(prepared.inputs.shape[0])
+    init, epoch = train.make_train(config, prepared)
+    state = init(jax.random.PRNGKey(0))
+    start = time.perf_counter()
+    state, _ = epoch(state)
+    jax.block_until_ready(state.params)
+    compile_s = time.perf_counter() - start
+    times = []
+    for _ in range(epochs):
+        start = time.perf_counter()
+        state, _ = epoch(state)
+        jax.block_until_ready(state.params)
+        times.append(time.perf_counter() - start)
+    per_epoch = statistics.median(times)
+    used = train.steps_per_epoch(config, n) * min(config.batch_size, n)
+    return [{"impl": "jaxnae", "model": config.model, "device": jax.devices()[0].platform, "batch": config.batch_size,
+             "throws_per_s": used / per_epoch, "epoch_s": per_epoch, "compile_s": compile_s, "n_train": n}]
+
+
+def torch_rows(config: train.Config, epochs: int) -> list:
+    import torch
+
+    train_ds, _, _ = train.load_training_data(config)
+    prepared = train.prepare(train_ds.trajectories)
+    inputs = torch.tensor(np.asarray(prepared.inputs))
+    targets = torch.tensor(np.asarray(prepared.targets))
+    dts = torch.tensor(np.asarray(prepared.dts))
+    length = np.asarray(prepared.length)
+    n, steps, _ = inputs.shape
+    width = config.width
+
+    class NAE(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.enc = torch.nn.Linear(9, width)
+            self.lstm = torch.nn.LSTM(width, width, config.layers, batch_first=True)
+            self.dec = torch.nn.Linear(width, 9)
+
+        def step(self, emb, hc, state, dt):
+            out, hc = self.lstm(emb[:, None], hc)
+            h = out[:, 0]
+            acc = self.dec(h)[:, 6:9]
+            p, v = state[:, :3], state[:, 3:6]
+            nxt = torch.cat([p + v * dt[:, None] + 0.5 * acc * dt[:, None] ** 2, v + acc * dt[:, None], acc], 1)
+            return h, hc, nxt
+
+    model = NAE()
+    opt = torch.optim.Adam(model.parameters(), lr=config.lr)
+    rng = np.random.default_rng(0)
+    batch = min(config.batch_size, n)
+
+    def one_epoch():
+        order = rng.permutation(n)
+        for b in range(n // batch):
+            idx = order[b * batch:(b + 1) * batch]
+            x, y, dt = inputs[idx], targets[idx], dts[idx]
+            emb = torch.tanh(model.enc(x))
+            hc, carries, forced = None, [], []
+            for t in range(steps - 1):  # teacher forcing, keeping every carry to start rollouts from
+                h, hc, nxt = model.step(emb[:, t], hc, x[:, t], dt[:, t])
+                carries.append((h, hc, nxt))
+                forced.append(nxt)
+            loss = ((torch.stack(forced, 1) - y[:, 1:]) ** 2).mean()
+            for _ in range(config.splits):
+                k = int(rng.integers(9, max(10, int(length[idx].min()) - 2)))
+                h, hc, state = carries[k]
+                rollout = []
+                for t in range(k + 1, steps - 1):  # free running: the LSTM's own output is its next input
+                    h, hc, state = model.step(h, hc, state, dt[:, t])
+                    rollout.append(state)
+                loss = loss + ((torch.stack(rollout, 1) - y[:, k + 2:]) ** 2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+
+    start = time.perf_counter()
+    one_epoch()
+    warm = time.perf_counter() - start
+    times = []
+    for _ in range(epochs):
+        start = time.perf_counter()
+        one_epoch()
+        times.append(time.perf_counter() - start)
+    per_epoch = statistics.median(times)
+    used = (n // batch) * batch
+    return [{"impl": "torch", "model": "nae", "device": "cpu", "batch": batch, "throws_per_s": used / per_epoch,
+             "epoch_s": per_epoch, "compile_s": warm, "n_train": n, "torch_threads": torch.get_num_threads()}]
+
+
+def time_to_lt(config: train.Config, target: float) -> dict:
+    """Train from scratch, evaluating every ``eval_every`` epochs, until validation Leading Time ≥ ``target``.
+
+    The wall time counts everything a user waits for: loading, compiling, training and the evaluations.
+    """
+    with tempfile.TemporaryDirectory() as out:
+        start = time.perf_counter()
+        row = train.run(config._replace(out=out), progress=False, target_lt_s=target)
+        elapsed = time.perf_counter() - start
+    reached = row.get("val_leading_time_s", -1.0) >= target
+    return {"impl": "jaxnae", "kind": "time_to_lt", "model": config.model, "device": jax.devices()[0].platform,
+            "target_s": target, "reached_s": elapsed if reached else None, "epochs": row.get("epoch"),
+            "val_leading_time_s": row.get("val_leading_time_s")}
+
+
+def markdown(result: dict) -> str:
+    m = result["machine"]
+    lines = [f"Machine: {m['device']} ({m['platform']}, {m['cpus']} CPUs, jax {m['jax']}), {result['date']}.", "",
+             "| impl | model | device | batch | throws/s | epoch (s) | first epoch incl. compile (s) |",
+             "|---|---|---|---|---|---|---|"]
+    for r in result["rows"]:
+        if r.get("kind") == "time_to_lt":
+            continue
+        lines.append(f"| {r['impl']} | {r['model']} | {r['device']} | {r['batch']} | {r['throws_per_s']:.1f} | "
+                     f"{r['epoch_s']:.2f} | {r['compile_s']:.1f} |")
+    for r in result["rows"]:
+        if r.get("kind") == "time_to_lt":
+            reached = "not reached" if r["reached_s"] is None else f"{r['reached_s']:.0f} s"
+            lines.append(f"\nTime to validation Leading Time >= {r['target_s']} s ({r['model']}, {r['device']}): "
+                         f"{reached} after {r['epochs']} epochs (last {r['val_leading_time_s']}).")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.train_throughput", description=__doc__.splitlines()[0])
+    p.add_argument("--data", required=True, help="dataset root (trimmed_<Object>_<N> folders)")
+    p.add_argument("--object", default="Banana", choices=data.OBJECTS)
+    p.add_argument("--json", required=True)
+    p.add_argument("--models", nargs="+", default=["nae", "nae_df"])
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--epochs", type=int, default=3, help="timed epochs per model")
+    p.add_argument("--torch", action="store_true", help="also time the PyTorch version (needs torch)")
+    p.add_argument("--time-to-lt", type=float, default=0.0, help="also train NAE until this validation LT (s)")
+    p.add_argument("--max-epochs", type=int, default=200, help="epoch budget (schedule length) for --time-to-lt")
+    args = p.parse_args(argv)
+    base = train.Config(data=args.data, object=args.object, batch_size=args.batch_size)
+    rows = []
+    for model in args.models:
+        rows += jax_rows(base._replace(model=model, w_filter=0.05 if model == "nae_df" else 0.0), args.epochs)
+        print(rows[-1], flush=True)
+    if args.torch:
+        try:
+            rows += torch_rows(base._replace(model="nae"), args.epochs)
+            print(rows[-1], flush=True)
+        except ImportError:
+            print("torch is not installed: PyTorch row skipped")
+    if args.time_to_lt > 0:
+        rows.append(time_to_lt(base._replace(model="nae", epochs=args.max_epochs), args.time_to_lt))
+        print(rows[-1], flush=True)
+    result = {"machine": _machine(), "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+              "rows": rows}
+    with open(args.json, "w") as f:
+        json.dump(result, f, indent=1)
+    with open(os.path.splitext(args.json)[0] + ".md", "w") as f:
+        f.write(markdown(result))
+    print(markdown(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
