@@ -46,7 +46,13 @@ class NAEDFParams(NamedTuple):
     log_q: jax.Array  # [9] log of Q's diagonal (per step variance; m², m²/s², m²/s⁴)
 
 
-def init(key, nae_params: nae.NAEParams, q_std=(1e-4, 1e-3, 0.3), r_std: float = 1.0) -> NAEDFParams:
+def init(key, nae_params: nae.NAEParams, q_std=(1e-4, 1e-3, 1.0), r_std: float = 3.0) -> NAEDFParams:
+    """Noise head starting near R = r_std² I, Q = diag(q_std²) per step (m, m/s, m/s²).
+
+    Measured with trained NAEs on validation throws (Gourd): R ≈ (3 m/s²)² and an acceleration random walk of
+    1 m/s² per step make the untrained filter predict about as well as NAE alone; a filter that trusts NAE's
+    one-step accelerations more (R ≈ (0.1 m/s²)²) biases the velocity it starts predictions from.
+    """
     width = nae_params.decoder.weight.shape[0]
     head = nae.init_dense(key, width, 6)
     # start near R = r_std² I
