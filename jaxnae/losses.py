@@ -1,6 +1,7 @@
 """The paper's training losses for one throw (vmapped over a batch by the trainer).
 
-- L1, one-step teacher forcing (eq. 1): given frames 0..i, predict frame i + 1, for every i.
+- L1, one-step teacher forcing (eq. 1): given frames 0..i, predict frame i + 1, for every i ≥ 2 (before that
+  the causal state has no velocity yet, and its error would swamp the rest).
 - L2, multi-step free running (eq. 2): given frames 0..k, predict every later frame to the end of the throw
   (about 1.2 s, which is what goal prediction needs), for ``splits`` random k per throw.
 - L3, reconstruction (eq. 3): D(E(x)) = x on the input states, in the normaliser's units.
@@ -24,6 +25,8 @@ import jax.numpy as jnp
 
 from jaxnae import kalman, nae, nae_df
 from jaxnae.metrics import FIRST_SPLIT
+
+FIRST_FIT = 2  # first frame whose causal state is a full quadratic fit (3 frames)
 
 
 class Throw(NamedTuple):
@@ -74,6 +77,8 @@ def nae_terms(params: nae.NAEParams, config: LossConfig, throw: Throw, key) -> d
     n = throw.mask.shape[0]
     forced = nae.teacher_forced(params, throw.inputs, throw.dts)
     next_valid = jnp.concatenate([throw.mask[1:], jnp.zeros(1, throw.mask.dtype)])
+    # a causal state from fewer than 3 frames has no velocity or acceleration yet: nothing to learn from
+    next_valid = next_valid * (jnp.arange(n) >= FIRST_FIT).astype(next_valid.dtype)
     l1 = _masked_mean(_scaled_sq(config, forced.state - jnp.roll(throw.targets, -1, axis=0)), next_valid)
     std = jax.lax.stop_gradient(params.norm.std)
     l3 = _masked_mean(jnp.sum(((nae.reconstruct(params, throw.inputs) - throw.inputs) / std) ** 2, -1), throw.mask)

@@ -1,0 +1,89 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+import pytest
+
+from jaxnae import checkpoint, train
+
+TINY = ["--width", "16", "--layers", "1", "--splits", "1", "--batch-size", "4", "--eval-every", "1000"]
+
+
+def _cmd(root, out, *extra):
+    return [sys.executable, "-m", "jaxnae.train", "--data", root, "--object", "Banana", "--out", str(out),
+            "--no-progress", *TINY, *extra]
+
+
+def _leaves(path):
+    params, _, _ = train.load_params(path)
+    return [np.asarray(x) for x in jax.tree.leaves(params)]
+
+
+@pytest.mark.parametrize("model", ["nae", "nae_df"])
+def test_short_training_lowers_the_loss(synthetic_root, tmp_path, model):
+    config = train.Config(data=synthetic_root, object="Banana", model=model, out=str(tmp_path / model), epochs=30,
+                          width=16, layers=1, splits=1, batch_size=4, eval_every=1000, lr=3e-3, warmup_epochs=1)
+    last = train.run(config, progress=False)
+    rows = [json.loads(line) for line in open(tmp_path / model / "metrics.jsonl")]
+    assert [r["epoch"] for r in rows] == list(range(1, 31))
+    first, final = rows[0]["loss"], np.mean([r["loss"] for r in rows[-3:]])
+    assert final < 0.8 * first, (first, final)
+    assert "val_leading_time_s" in last and last["val_leading_time_s"] >= 0
+    params, mconf, meta = train.load_params(str(tmp_path / model / "best.npz"))
+    assert mconf.model == model and meta["epoch"] == 30 and len(meta["train_names"]) == 11
+    if model == "nae_df":
+        assert "L4" in rows[0]
+
+
+def test_killed_run_resumes_to_the_same_parameters(synthetic_root, tmp_path):
+    epochs = ["--epochs", "120"]
+    ref = subprocess.run(_cmd(synthetic_root, tmp_path / "ref", *epochs), capture_output=True, text=True)
+    assert ref.returncode == 0, ref.stderr
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(_cmd(synthetic_root, out, *epochs), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = out / "metrics.jsonl"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (log.exists() and len(log.read_text().splitlines()) >= 5):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done_before = checkpoint.read_meta(str(out / "last.npz"))["epoch"]
+    assert 5 <= done_before < 120, "the run was not interrupted midway"
+    resumed = subprocess.run(_cmd(synthetic_root, out, *epochs, "--resume"), capture_output=True, text=True)
+    assert resumed.returncode == 0, resumed.stderr
+    assert "resumed from" in resumed.stderr
+    for a, b in zip(_leaves(str(ref.args[ref.args.index("--out") + 1]) + "/last.npz"), _leaves(str(out / "last.npz"))):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(_leaves(str(tmp_path / "ref" / "best.npz")), _leaves(str(out / "best.npz"))):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(synthetic_root, tmp_path):
+    config = train.Config(data=synthetic_root, object="Banana", model="nae", out=str(tmp_path / "run"), epochs=3,
+                          width=16, layers=1, splits=1, batch_size=4, eval_every=1000)
+    train.run(config, progress=False)
+    last = str(tmp_path / "run" / "last.npz")
+    good = _leaves(last)
+    with pytest.raises(FloatingPointError, match="not finite.*last.npz"):
+        train.run(config._replace(epochs=6, lr=float("nan")), resume=True, progress=False)
+    assert checkpoint.read_meta(last)["epoch"] == 3
+    for a, b in zip(good, _leaves(last)):
+        np.testing.assert_array_equal(a, b)
+        assert np.isfinite(b).all()
+
+
+def test_checkpoint_round_trip_and_mismatch(tmp_path):
+    tree = {"a": np.arange(6.0).reshape(2, 3), "b": (np.ones(4, np.float32), np.zeros((), np.int32))}
+    path = str(tmp_path / "c.npz")
+    checkpoint.save(path, tree, {"hello": 1})
+    loaded, meta = checkpoint.load(path, tree)
+    assert meta == {"hello": 1}
+    np.testing.assert_array_equal(loaded["a"], tree["a"])
+    assert not [f for f in os.listdir(tmp_path) if f.startswith(".tmp")]
+    with pytest.raises(ValueError, match="shape"):
+        checkpoint.load(path, {"a": np.zeros((3, 2)), "b": tree["b"]})
