@@ -22,7 +22,7 @@ import sys
 
 import numpy as np
 
-from jaxnae import checkpoint, data, metrics, predictors
+from jaxnae import data, metrics, predictors
 
 DEFAULT_CHECKPOINTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "checkpoints")
 METHODS = ("newton", "newton_ls", "nae", "nae_df")

@@ -260,7 +260,7 @@ def load_params(path: str):
     return jax.tree.map(jnp.asarray, tree["params"]), mconf, meta
 
 
-def _load_train_state(path: str, config: Config, init_state: TrainState) -> tuple:
+def _load_train_state(path: str, init_state: TrainState) -> tuple:
     tree, meta = checkpoint.load(path, init_state._asdict())
     return TrainState(**jax.tree.map(jnp.asarray, tree)), meta
 
@@ -309,7 +309,7 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
     last_path, best_path = os.path.join(config.out, "last.npz"), os.path.join(config.out, "best.npz")
     best = {"val_leading_time_s": -1.0}
     if resume and os.path.exists(last_path):
-        state, meta = _load_train_state(last_path, config, state)
+        state, meta = _load_train_state(last_path, state)
         best = meta.get("best", best)
         print(f"resumed from {last_path} at epoch {int(state.epoch)}", file=sys.stderr)
     elif config.init_from:
