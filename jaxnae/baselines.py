@@ -16,6 +16,7 @@ import jax.numpy as jnp
 from jaxnae import linalg
 
 from jaxnae.data import GRAVITY
+from jaxnae.metrics import split_mask
 
 NEWTON_WINDOW = 10  # frames
 
@@ -47,7 +48,6 @@ def newton_goal_predictions(t, position, mask, length, window: int = NEWTON_WIND
         tau = goal_t - t[k]
         return p + v * tau + 0.5 * g * tau**2
 
-    pred = jax.vmap(at)(jnp.arange(n))
-    ks = jnp.arange(n)
-    valid = (ks >= 9) & (ks <= length - 2)
+    ks, valid = split_mask(n, length)
+    pred = jax.vmap(at)(ks)
     return jnp.where(valid[:, None], pred, jnp.nan)

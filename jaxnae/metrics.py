@@ -12,10 +12,17 @@ Goal predictions are arrays [T, 3] per throw (row k = ĝ_k, NaN where k is outsi
 
 from __future__ import annotations
 
+import jax.numpy as jnp
 import numpy as np
 
 FIRST_SPLIT = 9
 TOLERANCE = 0.01  # m
+
+
+def split_mask(n: int, length):
+    """(k [n], whether a prediction is made at k) for a throw padded to n frames; jittable (``length`` traced)."""
+    ks = jnp.arange(n)
+    return ks, (ks >= FIRST_SPLIT) & (ks <= length - 2)
 
 
 def split_range(length: int) -> np.ndarray:

@@ -20,7 +20,7 @@ import numpy as np
 
 from jaxnae import baselines, kalman, nae, nae_df, states
 from jaxnae.data import FRAME_DT
-from jaxnae.metrics import FIRST_SPLIT
+from jaxnae.metrics import split_mask
 
 MODELS = ("nae", "nae_df")
 
@@ -67,17 +67,12 @@ def _goal_row(length, k):
     return jnp.clip(length - 2 - k, 0)
 
 
-def _valid_splits(n, length):
-    ks = jnp.arange(n)
-    return ks, (ks >= FIRST_SPLIT) & (ks <= length - 2)
-
-
 def nae_goal_predictions(params: nae.NAEParams, config: ModelConfig, t, position, mask, length):
     """NAE's ĝ_k for every k of one throw: [T, 3]."""
     inputs = states.causal_states(t, position, mask, config.causal_window)
     dts = time_steps(t, length)
     forced = nae.teacher_forced(params, inputs, dts)
-    ks, valid = _valid_splits(t.shape[0], length)
+    ks, valid = split_mask(t.shape[0], length)
     goal = jax.vmap(lambda k: nae.rollout_from(params, forced, k, dts).state[_goal_row(length, k), :3])(ks)
     return jnp.where(valid[:, None], goal, jnp.nan)
 
@@ -88,7 +83,7 @@ def nae_df_goal_beliefs(params: nae_df.NAEDFParams, config: ModelConfig, t, posi
     dts = time_steps(t, length)
     forced = nae.teacher_forced(params.nae, inputs, dts)
     filtered = nae_df.filter_observed(params, config.filter, inputs, position, dts, forced)
-    ks, valid = _valid_splits(t.shape[0], length)
+    ks, valid = split_mask(t.shape[0], length)
 
     def at(k):
         beliefs = nae_df.predict_from(params, config.filter, filtered, forced, k, dts)
