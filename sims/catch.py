@@ -38,7 +38,9 @@ radius from where the object really came down), ``rim`` (basket and target right
 the rim/walls without entering).
 
 CLI: ``python -m sims.catch --object banana --predictor nae_df --n 4096 --json OUT.json``; OUT.json is
-``{"<predictor>": {"success_rate": r, "ci95": [lo, hi], "n": n, "failures": {"<cause>": count}}}``.
+``{"<predictor>": {"success_rate": r, "ci95": [lo, hi], "n": n, "failures": {"<cause>": count}, "complete": c}}``,
+rewritten (atomically) after every chunk: ``complete`` is false while (or if a stopped run left) only the first
+``n`` of ``--n`` worlds are counted.
 """
 from __future__ import annotations
 
@@ -621,9 +623,10 @@ def make_runner(scene: Scene, pred: Predictor, per_world: bool = False):
 
 def catch_rate(object_name: str, predictor_name: str, n: int, seed: int = 0, chunk: int = 512,
                config: CatchConfig = CatchConfig(), progress: bool = True, checkpoint: str | None = None,
-               offset=(0.0, 0.0, 0.0), keep: int = 0) -> tuple:
+               offset=(0.0, 0.0, 0.0), keep: int = 0, on_chunk=None) -> tuple:
     """Run n catches (worlds fold_in(PRNGKey(seed), i)) in chunks: (summary dict, outcomes (n,), scene,
-    Record of the first ``keep`` worlds (numpy, for ``video``; None if keep = 0))."""
+    Record of the first ``keep`` worlds (numpy, for ``video``; None if keep = 0)). ``on_chunk(outcomes so
+    far)`` is called after every chunk but the last (so that a long run that is stopped keeps its part)."""
     scene = build(object_name, config)
     pred = predictor(predictor_name, config.horizon, offset=offset, checkpoint=checkpoint)
     runner = make_runner(scene, pred)
@@ -646,6 +649,8 @@ def catch_rate(object_name: str, predictor_name: str, n: int, seed: int = 0, chu
             kept = jax.tree.map(lambda x: np.asarray(x)[:keep], rec)
         if bar is not None:
             bar.update(min(chunk, n - start))
+        if on_chunk is not None and start + chunk < n:
+            on_chunk(np.concatenate(outcomes))
     if bar is not None:
         bar.close()
     outcomes = np.concatenate(outcomes)
@@ -706,20 +711,23 @@ def main(argv=None) -> None:
     if os.path.exists(args.json):
         with open(args.json) as f:
             result = json.load(f)
-    for name in args.predictor:
-        t0 = time.time()
-        summary, outcomes, scene, kept = catch_rate(args.object, name, args.n, args.seed, args.chunk,
-                                                    checkpoint=args.checkpoint,
-                                                    keep=args.video_n if args.video else 0)
-        if args.video:
-            print("wrote", video(scene, name, kept, outcomes, args.video), flush=True)
+    def write(name, summary):
         result[name] = summary
-        print(json.dumps({name: summary}), f"({time.time() - t0:.1f} s)", flush=True)
         tmp = args.json + ".tmp"
         with open(tmp, "w") as f:
             json.dump(result, f, indent=1)
         os.replace(tmp, args.json)
 
+    for name in args.predictor:
+        t0 = time.time()
+        summary, outcomes, scene, kept = catch_rate(
+            args.object, name, args.n, args.seed, args.chunk, checkpoint=args.checkpoint,
+            keep=args.video_n if args.video else 0,
+            on_chunk=lambda done, name=name: write(name, {**summarize(done), "complete": False}))
+        if args.video:
+            print("wrote", video(scene, name, kept, outcomes, args.video), flush=True)
+        write(name, {**summary, "complete": True})
+        print(json.dumps({name: summary}), f"({time.time() - t0:.1f} s)", flush=True)
 
 if __name__ == "__main__":
     main()

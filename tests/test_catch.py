@@ -177,3 +177,29 @@ def test_classify_names_success_and_a_diverged_world():
     assert [catch.CAUSES[o] if o != catch.SUCCESS else "success" for o in out] == ["success", "diverged",
                                                                                    "bounced_out"]
     assert catch.summarize(out)["failures"]["diverged"] == 1
+
+
+def test_cli_keeps_the_part_of_a_run_that_was_stopped(tmp_path, monkeypatch):
+    """``main`` rewrites its JSON after every chunk: a run stopped after two chunks leaves those worlds counted,
+    marked incomplete, and the entries of other predictors already in the file untouched."""
+    rng = np.random.default_rng(np.random.SeedSequence().entropy)
+    chunks = [rng.choice([catch.SUCCESS, *range(len(catch.CAUSES))], 8) for _ in range(3)]
+    out = tmp_path / "catch.json"
+    out.write_text('{"oracle": {"n": 1}}')
+
+    def stopped_after_two_chunks(*args, on_chunk=None, **kwargs):
+        on_chunk(chunks[0])
+        on_chunk(np.concatenate(chunks[:2]))
+        raise KeyboardInterrupt  # as a time box would stop it
+
+    monkeypatch.setattr(catch, "catch_rate", stopped_after_two_chunks)
+    with pytest.raises(KeyboardInterrupt):
+        catch.main(["--object", "banana", "--predictor", "newton", "--n", "24", "--chunk", "8", "--json", str(out)])
+    import json
+    got = json.loads(out.read_text())
+    done = np.concatenate(chunks[:2])
+    assert got["oracle"] == {"n": 1}
+    assert got["newton"]["complete"] is False and got["newton"]["n"] == 16
+    assert got["newton"]["success_rate"] == pytest.approx(np.mean(done == catch.SUCCESS))
+    assert sum(got["newton"]["failures"].values()) == 16 - np.sum(done == catch.SUCCESS)
+    assert not (tmp_path / "catch.json.tmp").exists()
