@@ -7,7 +7,9 @@ float64 on ``nthread = os.cpu_count()`` threads, MJX in float32). Release states
 (``sims.throws.sample_release``); per-throw randomisation is off so both sides run the same model. Timings
 exclude compilation (one untimed warm-up call per N), take the best of ``--reps``.
 
-    python -m benchmarks.sim_throughput --json OUT.json [--md OUT.md] [--max-n 16384] [--quick]
+    python -m benchmarks.sim_throughput --json OUT.json [--md OUT.md] [--max-n 16384 | --ns 4096,16384] [--quick]
+
+OUT.json and OUT.md are rewritten after every N, so a run stopped by a time box keeps the rows it finished.
 
 The NaN column counts worlds whose state went non-finite or exploded (``sims.throws.world_ok``).
 """
@@ -84,6 +86,7 @@ def main(argv=None) -> None:
     ap.add_argument("--md", default=None, help="markdown table (default: JSON path with .md)")
     ap.add_argument("--object", default="banana", choices=objects.NAMES)
     ap.add_argument("--max-n", type=int, default=16384)
+    ap.add_argument("--ns", default=None, help="comma list of N to run instead of 1, 4, ..., --max-n")
     ap.add_argument("--cpu-mjx-max-n", type=int, default=4096, help="largest N for MJX on CPU")
     ap.add_argument("--seconds", type=float, default=1.0, help="simulated flight per throw, s")
     ap.add_argument("--reps", type=int, default=2)
@@ -94,9 +97,12 @@ def main(argv=None) -> None:
     frames = int(round(args.seconds * throws.FRAME_HZ)) + 1
     nstep = (frames - 1) * throws.SUBSTEPS
     nthread = os.cpu_count() or 1
-    ns = [n for n in (1, 4, 16, 64, 256, 1024, 4096, 16384) if n <= args.max_n]
-    if args.max_n not in ns:
-        ns.append(args.max_n)
+    if args.ns:
+        ns = [int(x) for x in args.ns.split(",")]
+    else:
+        ns = [n for n in (1, 4, 16, 64, 256, 1024, 4096, 16384) if n <= args.max_n]
+        if args.max_n not in ns:
+            ns.append(args.max_n)
     devices = {"cpu": jax.devices("cpu")[0]}
     try:
         devices["gpu"] = jax.devices("gpu")[0]
@@ -118,6 +124,11 @@ def main(argv=None) -> None:
         row["mujoco_c_nan"] = bad
         rows.append(row)
         print(json.dumps({k: (round(v, 1) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
+        write(args, rows, devices, nthread)  # after every row: a run stopped by a time box keeps its rows
+
+
+def write(args, rows: list, devices: dict, nthread: int) -> None:
+    """OUT.json and the markdown table of the rows so far (each replaced atomically)."""
     result = {
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "host": platform.node(), "machine": platform.machine(), "processor": platform.processor(),
@@ -127,9 +138,9 @@ def main(argv=None) -> None:
         "seconds_per_throw": args.seconds, "physics_dt": throws.PHYSICS_DT, "integrator": "RK4",
         "mujoco_c_nthread": nthread, "rows": rows,
     }
-    with open(args.json, "w") as f:
+    with open(args.json + ".tmp", "w") as f:
         json.dump(result, f, indent=1)
-    cols = [k for k in rows[-1] if k != "n"] or []
+    os.replace(args.json + ".tmp", args.json)
     cols = sorted({k for r in rows for k in r if k != "n"}, key=lambda k: (not k.startswith("mjx"), k))
     lines = [f"Sim throughput, {args.object}, {args.seconds:g} s flights, {result['date']}, host {result['host']}, "
              f"{nthread} CPU threads, devices {result['devices']}", "",
@@ -138,9 +149,9 @@ def main(argv=None) -> None:
         cells = [("" if k not in r else f"{r[k]:.1f}" if isinstance(r[k], float) else str(r[k])) for k in cols]
         lines.append(f"| {r['n']} | " + " | ".join(cells) + " |")
     md = args.md or os.path.splitext(args.json)[0] + ".md"
-    with open(md, "w") as f:
+    with open(md + ".tmp", "w") as f:
         f.write("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    os.replace(md + ".tmp", md)
 
 
 if __name__ == "__main__":
