@@ -40,6 +40,7 @@ def _write(path: str, arrays: dict, meta: dict, dtype=None, min_ndim: int = 0) -
             np.savez_compressed(f, **arrays)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; a checkpoint is read by other users and tools
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -85,6 +85,7 @@ def test_checkpoint_round_trip_and_mismatch(tmp_path):
     assert meta == {"hello": 1}
     np.testing.assert_array_equal(loaded["a"], tree["a"])
     assert not [f for f in os.listdir(tmp_path) if f.startswith(".tmp")]
+    assert os.stat(path).st_mode & 0o777 == 0o644  # readable by others, unlike mkstemp's 0600
     with pytest.raises(ValueError, match="shape"):
         checkpoint.load(path, {"a": np.zeros((3, 2)), "b": tree["b"]})
 
