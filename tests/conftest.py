@@ -1,5 +1,9 @@
 import os
 
+# Headless rendering (the catch video test): EGL, which mesa provides without a display; set before mujoco loads.
+if not os.environ.get("DISPLAY"):
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
 import jax
 import numpy as np
 import pytest
