@@ -689,7 +689,8 @@ def render_video(scene: Scene, rec: Record, labels, path: str, width: int = 640,
                 mujoco.mj_forward(m, d)
                 renderer.update_scene(d, cam)
                 img = Image.fromarray(renderer.render())
-                ImageDraw.Draw(img).text((10, 10), f"{label}  t = {f / FRAME_HZ:.2f} s", fill=(255, 255, 255))  # white: the sky behind the label is black
+                # white: the sky behind the label is black
+                ImageDraw.Draw(img).text((10, 10), f"{label}  t = {f / FRAME_HZ:.2f} s", fill=(255, 255, 255))
                 writer.append_data(np.asarray(img))
     renderer.close()
 
