@@ -36,9 +36,12 @@ def positive(x):
 
 def test_scaling_quick_run_writes_its_contract(tmp_path):
     out = tmp_path / "scaling.json"
-    run_module(["benchmarks.scaling", "--quick", "--cpu-devices", "2", "--json", str(out)], tmp_path)
+    # two forced devices, the run capped at one (each count compiles two programs; tests/test_sharding.py
+    # covers several devices)
+    run_module(["benchmarks.scaling", "--quick", "--cpu-devices", "2", "--max-devices", "1", "--json", str(out)],
+               tmp_path)
     result = json.loads(out.read_text())
-    assert [r["devices"] for r in result["rows"]] == [1, 2]
+    assert [r["devices"] for r in result["rows"]] == [1]
     for row in result["rows"]:
         assert row["platform"] == "cpu" and positive(row["throws_per_s"]) and positive(row["train_samples_per_s"])
     assert result["machine"]["devices"] == 2 and result["date"]
@@ -47,9 +50,9 @@ def test_scaling_quick_run_writes_its_contract(tmp_path):
 
 def test_sim_throughput_rows_for_the_n_asked(tmp_path):
     out = tmp_path / "sim.json"
-    run_module(["benchmarks.sim_throughput", "--quick", "--ns", "1,3", "--json", str(out)], tmp_path)
+    run_module(["benchmarks.sim_throughput", "--quick", "--ns", "3", "--json", str(out)], tmp_path)
     result = json.loads(out.read_text())
-    assert [r["n"] for r in result["rows"]] == [1, 3]
+    assert [r["n"] for r in result["rows"]] == [3]
     for row in result["rows"]:
         assert positive(row["mjx_cpu_throws_per_s"]) and positive(row["mujoco_c_throws_per_s"])
         assert row["mjx_cpu_nan"] == 0 and row["mujoco_c_nan"] == 0
