@@ -712,6 +712,7 @@ def main(argv=None) -> None:
     if os.path.exists(args.json):
         with open(args.json) as f:
             result = json.load(f)
+
     def write(name, summary):
         result[name] = summary
         tmp = args.json + ".tmp"
@@ -729,6 +730,7 @@ def main(argv=None) -> None:
             print("wrote", video(scene, name, kept, outcomes, args.video), flush=True)
         write(name, {**summary, "complete": True})
         print(json.dumps({name: summary}), f"({time.time() - t0:.1f} s)", flush=True)
+
 
 if __name__ == "__main__":
     main()

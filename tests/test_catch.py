@@ -3,6 +3,8 @@ succeed, a deliberately wrong predictor fails, with the failure named.
 
 One compiled batch of three worlds serves the loop tests (MJX compiles slowly on CPU): two with the
 true future, one with the true future shifted by 25 cm (more than the basket's 10 cm radius)."""
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -195,7 +197,6 @@ def test_cli_keeps_the_part_of_a_run_that_was_stopped(tmp_path, monkeypatch):
     monkeypatch.setattr(catch, "catch_rate", stopped_after_two_chunks)
     with pytest.raises(KeyboardInterrupt):
         catch.main(["--object", "banana", "--predictor", "newton", "--n", "24", "--chunk", "8", "--json", str(out)])
-    import json
     got = json.loads(out.read_text())
     done = np.concatenate(chunks[:2])
     assert got["oracle"] == {"n": 1}
