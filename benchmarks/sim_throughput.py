@@ -28,6 +28,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
+from jaxnae import atomic
 from sims import objects, throws
 
 
@@ -138,9 +139,7 @@ def write(args, rows: list, devices: dict, nthread: int) -> None:
         "seconds_per_throw": args.seconds, "physics_dt": throws.PHYSICS_DT, "integrator": "RK4",
         "mujoco_c_nthread": nthread, "rows": rows,
     }
-    with open(args.json + ".tmp", "w") as f:
-        json.dump(result, f, indent=1)
-    os.replace(args.json + ".tmp", args.json)
+    atomic.write_json(args.json, result)
     cols = sorted({k for r in rows for k in r if k != "n"}, key=lambda k: (not k.startswith("mjx"), k))
     lines = [f"Sim throughput, {args.object}, {args.seconds:g} s flights, {result['date']}, host {result['host']}, "
              f"{nthread} CPU threads, devices {result['devices']}", "",
@@ -149,9 +148,7 @@ def write(args, rows: list, devices: dict, nthread: int) -> None:
         cells = [("" if k not in r else f"{r[k]:.1f}" if isinstance(r[k], float) else str(r[k])) for k in cols]
         lines.append(f"| {r['n']} | " + " | ".join(cells) + " |")
     md = args.md or os.path.splitext(args.json)[0] + ".md"
-    with open(md + ".tmp", "w") as f:
-        f.write("\n".join(lines) + "\n")
-    os.replace(md + ".tmp", md)
+    atomic.write_text(md, "\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

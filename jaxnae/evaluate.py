@@ -27,14 +27,13 @@ new data.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
 
 import numpy as np
 
-from jaxnae import data, fitted, metrics, predictors
+from jaxnae import atomic, data, fitted, metrics, predictors
 
 DEFAULT_CHECKPOINTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "checkpoints")
 METHODS = ("newton", "newton_ls", "svr", "ekf", "nae", "nae_df")
@@ -277,11 +276,6 @@ def metrics_json(results: dict) -> dict:
     return out
 
 
-def _write_json(path: str, value) -> None:
-    tmp = os.path.join(os.path.dirname(path), ".tmp-" + os.path.basename(path))
-    with open(tmp, "w") as f:
-        json.dump(value, f, indent=1)
-    os.replace(tmp, path)
 
 
 def run(root: str, out: str, methods, checkpoints: str, objects=None, split: str = "auto",
@@ -306,10 +300,10 @@ def run(root: str, out: str, methods, checkpoints: str, objects=None, split: str
             print(f"skipped {reason}", file=sys.stderr)
         write_predictions(out, obj, results[obj])
     summary = metrics_json(results)
-    _write_json(os.path.join(out, "metrics.json"), summary)
+    atomic.write_json(os.path.join(out, "metrics.json"), summary)
     gen = generalization(results, loaded, methods, progress) if with_generalization else {}
     if gen:
-        _write_json(os.path.join(out, "generalization.json"), gen)
+        atomic.write_json(os.path.join(out, "generalization.json"), gen)
     samples = trajectory_samples(results, loaded)
     figures.error_vs_frames(results, os.path.join(out, "error_vs_frames_to_goal.png"))
     if gen:

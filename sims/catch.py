@@ -58,7 +58,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from jaxnae import intercept
+from jaxnae import atomic, intercept
 from sims import aero, objects, throws, ur5
 
 FRAME_HZ = throws.FRAME_HZ
@@ -715,10 +715,7 @@ def main(argv=None) -> None:
 
     def write(name, summary):
         result[name] = summary
-        tmp = args.json + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(result, f, indent=1)
-        os.replace(tmp, args.json)
+        atomic.write_json(args.json, result)
 
     for name in args.predictor:
         t0 = time.time()

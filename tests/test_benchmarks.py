@@ -56,4 +56,4 @@ def test_sim_throughput_rows_for_the_n_asked(tmp_path):
     for row in result["rows"]:
         assert positive(row["mjx_cpu_throws_per_s"]) and positive(row["mujoco_c_throws_per_s"])
         assert row["mjx_cpu_nan"] == 0 and row["mujoco_c_nan"] == 0
-    assert not list(tmp_path.glob("*.tmp"))
+    assert not list(tmp_path.glob(".tmp-*"))  # the atomic writes left no temporary file

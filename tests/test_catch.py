@@ -203,4 +203,4 @@ def test_cli_keeps_the_part_of_a_run_that_was_stopped(tmp_path, monkeypatch):
     assert got["newton"]["complete"] is False and got["newton"]["n"] == 16
     assert got["newton"]["success_rate"] == pytest.approx(np.mean(done == catch.SUCCESS))
     assert sum(got["newton"]["failures"].values()) == 16 - np.sum(done == catch.SUCCESS)
-    assert not (tmp_path / "catch.json.tmp").exists()
+    assert not list(tmp_path.glob(".tmp-*"))  # the atomic write left no temporary file

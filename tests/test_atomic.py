@@ -1,0 +1,25 @@
+"""jaxnae.atomic: a file is replaced whole; a write that fails leaves the old file as it was."""
+import json
+
+import numpy as np
+import pytest
+
+from jaxnae import atomic
+
+
+def test_json_round_trip_replaces_the_old_file_and_leaves_no_temporary(tmp_path):
+    rng = np.random.default_rng(np.random.SeedSequence().entropy)
+    path = tmp_path / "out.json"
+    path.write_text("old contents")
+    value = {"rows": rng.normal(size=5).tolist(), "n": int(rng.integers(1, 100))}
+    atomic.write_json(str(path), value)
+    assert json.loads(path.read_text()) == value
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.json"]
+
+
+def test_a_failed_write_keeps_the_old_file(tmp_path):
+    path = tmp_path / "out.json"
+    atomic.write_json(str(path), {"a": 1})
+    with pytest.raises(TypeError):
+        atomic.write_json(str(path), {"a": object()})  # not JSON: fails before anything is written
+    assert json.loads(path.read_text()) == {"a": 1}
