@@ -23,7 +23,8 @@ Rows (``OUT.json["rows"]``), each ``{"impl", "model", "device", "batch", "horizo
 
 ``OUT.json["meta"]`` holds the machine, versions, date, the bandwidth and peak measured, the torch-vs-jaxnae
 agreement, and the load average (this benchmark times a shared machine if that is what it runs on).
-A markdown table goes next to the JSON (``OUT.md``).
+A markdown table goes next to the JSON (``OUT.md``). Both are rewritten (atomically) after every row group, with
+``OUT.json["complete"]`` false until the last, so a run stopped by a time box keeps the rows it measured.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnae import online, predictors, states, train
+from jaxnae import atomic, online, predictors, states, train
 
 HORIZON = 120
 DT = 1.0 / 120.0
@@ -359,23 +360,29 @@ def main(argv=None) -> int:
             "load_before": [round(x, 2) for x in os.getloadavg()]}
     meta["machine_measured"] = measure_machine(device)
     rows = []
+    md_path = os.path.splitext(args.json)[0] + ".md"
+    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+
+    def save(complete: bool) -> dict:
+        """JSON + table of the rows so far, rewritten after every row group (a time box keeps its part)."""
+        meta["load_after"] = [round(x, 2) for x in os.getloadavg()]
+        result = {"rows": rows, "meta": meta, "complete": complete}
+        atomic.write_json(args.json, result)
+        atomic.write_text(md_path, markdown(result))
+        return result
+
     for batch in batches:
         for model in ("nae", "nae_df"):
             rows += jax_rows(model, batch, device, warmup, calls, budget, rollout=not args.quick or batch == 1)
             rows += floor_rows(model, batch, device, meta["machine_measured"])
             print(json.dumps(rows[-4:]), flush=True)
+            save(False)
         if not args.no_torch and (batch == 1 or not args.quick):
             rows += torch_rows(batch, device, args.history, min(warmup, 5), calls, budget, meta, args.torch_threads)
             if rows and rows[-1]["impl"] == "torch":
                 print(json.dumps(rows[-1]), flush=True)
-    meta["load_after"] = [round(x, 2) for x in os.getloadavg()]
-    result = {"rows": rows, "meta": meta}
-    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-    with open(args.json, "w") as f:
-        json.dump(result, f, indent=1)
-    md = os.path.splitext(args.json)[0] + ".md"
-    with open(md, "w") as f:
-        f.write(markdown(result))
+                save(False)
+    result = save(True)
     print(markdown(result))
     return 0
 

@@ -57,3 +57,35 @@ def test_sim_throughput_rows_for_the_n_asked(tmp_path):
         assert positive(row["mjx_cpu_throws_per_s"]) and positive(row["mujoco_c_throws_per_s"])
         assert row["mjx_cpu_nan"] == 0 and row["mujoco_c_nan"] == 0
     assert not list(tmp_path.glob(".tmp-*"))  # the atomic writes left no temporary file
+
+
+def test_latency_keeps_the_rows_measured_before_a_stop(tmp_path, monkeypatch):
+    """The latency JSON is rewritten after every row group: a run stopped in its second group (here a stubbed
+    timing that raises) leaves the first group's rows, marked incomplete; an unstopped run ends complete."""
+    from benchmarks import latency
+
+    calls = []
+
+    def fake_rows(model, batch, device, warmup, n_calls, budget, rollout=True):
+        calls.append(model)
+        if len(calls) == 2 and stop:
+            raise KeyboardInterrupt("time box")
+        return [{"impl": "jaxnae", "model": model, "part": "step", "device": device, "batch": batch,
+                 "horizon_steps": latency.HORIZON, "p50_ms": 1.0, "p90_ms": 2.0, "p99_ms": 3.0, "calls": n_calls}]
+
+    monkeypatch.setattr(latency, "measure_machine", lambda device: {"bandwidth_GBps": 1.0, "peak_GFLOPs": 1.0,
+                                                                    "how": "stub"})
+    monkeypatch.setattr(latency, "jax_rows", fake_rows)
+    monkeypatch.setattr(latency, "floor_rows", lambda *a: [])
+    out = tmp_path / "latency.json"
+    args = ["--json", str(out), "--device", "cpu", "--batches", "1", "--no-torch"]
+    stop = True
+    with pytest.raises(KeyboardInterrupt):
+        latency.main(args)
+    kept = json.loads(out.read_text())
+    assert kept["complete"] is False and [r["model"] for r in kept["rows"]] == ["nae"]
+    assert "| jaxnae | nae | step |" in (tmp_path / "latency.md").read_text()
+    stop, calls[:] = False, []
+    latency.main(args)
+    done = json.loads(out.read_text())
+    assert done["complete"] is True and [r["model"] for r in done["rows"]] == ["nae", "nae_df"]
