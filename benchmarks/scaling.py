@@ -20,19 +20,21 @@ On a CPU-only machine the process forces ``--cpu-devices`` host devices
 cores, so more of them cannot add compute (at best they keep more cores busy than one device's program does).
 
 OUT.json: ``{"rows": [{"devices", "platform", "throws_per_s", "train_samples_per_s"}], "machine", "date",
-"settings"}``; a markdown table is written next to it (OUT.md).
+"settings", "complete"}``; a markdown table is written next to it (OUT.md). Both are rewritten (atomically) after
+every measurement, ``complete`` false until the last, so a run stopped by a time box keeps what it measured.
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import platform
 import statistics
 import sys
 import time
+
+from jaxnae import atomic  # no jax: the host device count must be forced before jax is imported
 
 # quick: tiny model, short flights, 1 and all devices only (each count compiles two programs)
 QUICK = dict(worlds_per_device=4, seconds=0.25, model="nae", width=16, layers=1, splits=1, batch_per_device=4,
@@ -110,7 +112,9 @@ def time_training(config, prepared, mesh, reps: int) -> float:
     return train.steps_per_epoch(config, n) * min(config.batch_size, n) / statistics.median(times)
 
 
-def run(settings: dict, counts: list, log=print) -> list:
+def run(settings: dict, counts: list, log=print, save=lambda rows: None) -> list:
+    """The rows for ``counts`` devices; ``save(rows)`` is called after every measurement (a row's
+    ``train_samples_per_s`` appears once its training is timed)."""
     import jax
     import numpy as np
 
@@ -125,6 +129,7 @@ def run(settings: dict, counts: list, log=print) -> list:
                                      settings["reps"])
         rows.append({"devices": d, "platform": jax.devices()[0].platform, "throws_per_s": rate})
         log(f"{d} device(s): {rate:.1f} simulated throws/s")
+        save(rows)
     prepared = training_data(last)
     n = int(prepared.inputs.shape[0])
     for row in rows:
@@ -136,6 +141,7 @@ def run(settings: dict, counts: list, log=print) -> list:
         used = train.TrainData(*(x[repeat] for x in prepared))
         row["train_samples_per_s"] = time_training(config, used, sharding.make_mesh(d), settings["reps"])
         log(f"{d} device(s): {row['train_samples_per_s']:.1f} training samples/s")
+        save(rows)
     return rows
 
 
@@ -163,10 +169,12 @@ def markdown(result: dict) -> str:
     base = result["rows"][0]
     lines += ["| devices | platform | simulated throws/s | x1 device | training samples/s | x1 device |",
               "|---|---|---|---|---|---|"]
+    train_base = base.get("train_samples_per_s")
     for r in result["rows"]:
+        train = r.get("train_samples_per_s")  # missing in a run stopped before its training rows
+        train_cells = "– | –" if train is None else f"{train:.1f} | {train / train_base:.2f}"
         lines.append(f"| {r['devices']} | {r['platform']} | {r['throws_per_s']:.1f} | "
-                     f"{r['throws_per_s'] / base['throws_per_s']:.2f} | {r['train_samples_per_s']:.1f} | "
-                     f"{r['train_samples_per_s'] / base['train_samples_per_s']:.2f} |")
+                     f"{r['throws_per_s'] / base['throws_per_s']:.2f} | {train_cells} |")
     return "\n".join(lines) + "\n"
 
 
@@ -189,16 +197,20 @@ def main(argv=None) -> int:
     settings.update({k: getattr(args, k) for k in settings if getattr(args, k) is not None})
     counts = device_counts(len(jax.devices()), args.max_devices, ends_only=args.quick)
     began, load_before = time.perf_counter(), os.getloadavg()
-    rows = run(settings, counts)
-    result = {"rows": rows, "machine": {**machine(), "load_average_1min": [load_before[0], os.getloadavg()[0]]},
-              "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-              "settings": {**settings, "seconds_total": round(time.perf_counter() - began, 1)},
-              "command": "python -m benchmarks.scaling " + " ".join(sys.argv[1:] if argv is None else argv)}
-    with open(args.json, "w") as f:
-        json.dump(result, f, indent=1)
-    md = markdown(result)
-    with open(os.path.splitext(args.json)[0] + ".md", "w") as f:
-        f.write(md)
+    command = "python -m benchmarks.scaling " + " ".join(sys.argv[1:] if argv is None else argv)
+
+    def save(rows, complete=False) -> str:
+        """JSON + table of the rows so far, rewritten after every measurement (a time box keeps its part)."""
+        result = {"rows": rows, "machine": {**machine(), "load_average_1min": [load_before[0], os.getloadavg()[0]]},
+                  "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                  "settings": {**settings, "seconds_total": round(time.perf_counter() - began, 1)},
+                  "command": command, "complete": complete}
+        atomic.write_json(args.json, result)
+        md = markdown(result)
+        atomic.write_text(os.path.splitext(args.json)[0] + ".md", md)
+        return md
+
+    md = save(run(settings, counts, save=save), complete=True)
     print(md)
     return 0
 

@@ -1,5 +1,6 @@
-"""benchmarks: the device counts the scaling benchmark runs, and the JSON contracts that other tools read
-(``benchmarks.scaling``, ``benchmarks.sim_throughput``) from quick runs. Rates are not judged here (timing is
+"""benchmarks: the device counts the scaling benchmark runs, the JSON contracts that other tools read
+(``benchmarks.scaling``, ``benchmarks.sim_throughput``) from quick runs, and that a run stopped part-way keeps
+its rows (``benchmarks.latency``, ``benchmarks.scaling``). Rates are not judged here (timing is
 a benchmark, not a test); only that every row the contract names is there, finite and positive."""
 import json
 import math
@@ -44,8 +45,21 @@ def test_scaling_quick_run_writes_its_contract(tmp_path):
     assert [r["devices"] for r in result["rows"]] == [1]
     for row in result["rows"]:
         assert row["platform"] == "cpu" and positive(row["throws_per_s"]) and positive(row["train_samples_per_s"])
-    assert result["machine"]["devices"] == 2 and result["date"]
+    assert result["machine"]["devices"] == 2 and result["date"] and result["complete"] is True
     assert "| devices | platform |" in (tmp_path / "scaling.md").read_text()
+
+
+def test_scaling_table_of_a_run_stopped_before_training():
+    """What ``benchmarks.scaling`` saves after its simulation rows: the table shows them, training cells empty."""
+    rows = [{"devices": 1, "platform": "gpu", "throws_per_s": 100.0},
+            {"devices": 2, "platform": "gpu", "throws_per_s": 150.0}]
+    settings = {**scaling.QUICK, "seconds_total": 1.0}
+    machine = {"devices": 2, "device": "H100", "platform": "gpu", "cpus": 16, "jax": "x", "host": "h"}
+    md = scaling.markdown({"rows": rows, "machine": machine, "date": "d", "settings": settings})
+    assert "| 2 | gpu | 150.0 | 1.50 | – | – |" in md
+    rows[1]["train_samples_per_s"], rows[0]["train_samples_per_s"] = 30.0, 20.0
+    md = scaling.markdown({"rows": rows, "machine": machine, "date": "d", "settings": settings})
+    assert "| 2 | gpu | 150.0 | 1.50 | 30.0 | 1.50 |" in md
 
 
 def test_sim_throughput_rows_for_the_n_asked(tmp_path):
