@@ -40,27 +40,36 @@ train sim_nae_df 1 --model nae_df --init-from "$runs/sim_nae/best.npz" --train-f
   --w-filter 0.05 --lr 3e-4 "${simflags[@]}"
 # fine-tuning on 10% of the real train split (one minibatch per epoch)
 train ft_nae_df 100 --model nae_df --init-from "$runs/sim_nae_df/best.npz" --w-filter 0.05 "${ftflags[@]}"
+# the candidate to ship (#7: if it beats the shipped file): the pretrained NAE-DF fine-tuned on all of the train split
+train ft100_nae_df 40 --model nae_df --init-from "$runs/sim_nae_df/best.npz" --w-filter 0.05 --data "$data" \
+  --lr 3e-4 --warmup-epochs 2 --eval-every 5
 # the same 10% without pretraining: NAE from scratch, then NAE-DF from it
 train real10_nae 400 --model nae --data "$data" --train-fraction 0.1 --eval-every 20
 train real10_nae_df 100 --model nae_df --init-from "$runs/real10_nae/best.npz" --w-filter 0.05 "${ftflags[@]}"
 
 # every variant through the evaluation on the real validation split; shipped = trained on all of the train split
+variants="sim_only sim_then_real10 real10 sim_then_real100 real100_shipped"
 declare -A ckpt=([sim_only]="$runs/sim_nae_df/best.npz" [sim_then_real10]="$runs/ft_nae_df/best.npz"
-                 [real10]="$runs/real10_nae_df/best.npz" [real100_shipped]="checkpoints/nae_df/$obj.npz")
-for v in sim_only sim_then_real10 real10 real100_shipped; do
+                 [real10]="$runs/real10_nae_df/best.npz" [sim_then_real100]="$runs/ft100_nae_df/best.npz"
+                 [real100_shipped]="checkpoints/nae_df/$obj.npz")
+for v in $variants; do
+  [ -f "$runs/eval_$v/metrics.json" ] && [ "$runs/eval_$v/metrics.json" -nt "${ckpt[$v]}" ] && continue
   mkdir -p "$runs/ckpt_$v/nae_df"
   cp "${ckpt[$v]}" "$runs/ckpt_$v/nae_df/$obj.npz"
   python3 -m jaxnae.evaluate --data "$data" --out "$runs/eval_$v" --checkpoints "$runs/ckpt_$v" --methods nae_df \
     --objects "$obj" --split val --no-generalization --no-progress > "$runs/eval_$v.log" 2>&1
 done
-python3 - "$runs" "$obj" <<'EOF'
+python3 - "$runs" "$obj" $variants <<'EOF'
 import json, sys
-runs, obj = sys.argv[1:]
-rows = ["| NAE-DF variant | first hit (s) | stay (s) | n |", "|---|---|---|---|"]
-for v in ("sim_only", "sim_then_real10", "real10", "real100_shipped"):
+runs, obj, *variants = sys.argv[1:]
+rows = ["| NAE-DF variant | first hit (s) | stay (s) | goal error 0.1 / 0.2 / 0.3 s ahead (cm) | n |",
+        "|---|---|---|---|---|"]
+for v in variants:
     m = json.load(open(f"{runs}/eval_{v}/metrics.json"))
     hit, stay = m["leading_time_s"][obj]["nae_df"], m["leading_time_stay_s"][obj]["nae_df"]
-    rows.append(f"| {v} | {hit['mean']:.3f} ± {hit['std']:.3f} | {stay['mean']:.3f} ± {stay['std']:.3f} | {hit['n']} |")
+    err = " / ".join(f"{100 * m['goal_error_m'][lead][obj]['nae_df']['mean']:.2f}" for lead in ("0.1", "0.2", "0.3"))
+    rows.append(f"| {v} | {hit['mean']:.3f} ± {hit['std']:.3f} | {stay['mean']:.3f} ± {stay['std']:.3f} | {err} "
+                f"| {hit['n']} |")
 open(f"{runs}/compare.md", "w").write("\n".join(rows) + "\n")
 print("\n".join(rows))
 EOF
