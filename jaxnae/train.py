@@ -125,18 +125,21 @@ def pivot_of(train: TrainData):
 
 
 def normalizer_of(train: TrainData, aug: augment.AugmentConfig, key, draws: int = 8) -> nae.Normalizer:
-    """Mean and std of the input states under the augmentation the model will see."""
+    """Mean and std of the input states under the augmentation the model will see: ``draws`` augmented copies of
+    every training throw, real frames only. One copy is in memory at a time (two passes over the draws, the
+    mean then the variance), so the peak does not grow with ``draws`` (100k throws: ~0.6 GB per copy)."""
     pivot = pivot_of(train)
+    keys = jax.random.split(key, draws)
+    w = train.mask[..., None]
 
-    def one(k):
+    def copy(k):
         rot, shift = augment.sample(k, aug)
         return augment.transform_states(train.inputs, rot, pivot, shift)
 
-    x = jax.vmap(one)(jax.random.split(key, draws))
-    w = jnp.broadcast_to(train.mask[None, ..., None], x.shape[:-1] + (1,))
-    mean = jnp.sum(x * w, axis=(0, 1, 2)) / jnp.sum(w)
-    std = jnp.sqrt(jnp.sum((x - mean) ** 2 * w, axis=(0, 1, 2)) / jnp.sum(w))
-    return nae.Normalizer(mean, jnp.maximum(std, 1e-3))
+    count = draws * jnp.sum(w)
+    mean = jnp.sum(jax.lax.map(lambda k: jnp.sum(copy(k) * w, axis=(0, 1)), keys), axis=0) / count
+    var = jnp.sum(jax.lax.map(lambda k: jnp.sum((copy(k) - mean) ** 2 * w, axis=(0, 1)), keys), axis=0) / count
+    return nae.Normalizer(mean, jnp.maximum(jnp.sqrt(var), 1e-3))
 
 
 def _split_norm(params):
