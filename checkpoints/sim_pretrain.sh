@@ -5,7 +5,8 @@
 #   DATA: the real dataset root (.../nae_paper_dataset/origin); SIM: where the simulated throws are (made if missing)
 #   RUNS: run folders and the comparison (RUNS/compare.md, RUNS/eval_<variant>/metrics.json)
 # env: SIM_EPOCHS (passes of the NAE stage over the simulated train split, default 1), DF_FRACTION (share of that
-#   split the NAE-DF stage sees, default 1), TIME_LIMIT (seconds per training stage, default none).
+#   split the NAE-DF stage sees, default 1), TIME_LIMIT (seconds per training stage, default none), SIM_CHUNK (worlds
+#   per compiled simulation batch, default 512; 4096 on a GPU).
 # Every stage resumes from its last.npz and is skipped once finished, so the script can be called again after a stop.
 set -eu
 data=$1 sim=$2 runs=$3 obj=${4:-Banana}
@@ -17,7 +18,8 @@ mkdir -p "$runs"
 # 100,000 throws (seed 0) and 600 more (seed 1): 100,097 train after the 0.5% validation split below
 for spec in "100000 0" "600 1"; do
   set -- $spec
-  [ -f "$sim/trimmed_${obj}_$1/_sim.json" ] || python3 -m sims.throws --object "$lower" --n "$1" --seed "$2" --out "$sim"
+  [ -f "$sim/trimmed_${obj}_$1/_sim.json" ] || python3 -m sims.throws --object "$lower" --n "$1" --seed "$2" --out "$sim" \
+    --chunk "${SIM_CHUNK:-512}"
 done
 
 finished() {  # finished NAME EPOCHS: the stage's last.npz has reached EPOCHS

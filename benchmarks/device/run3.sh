@@ -4,7 +4,7 @@
 source benchmarks/device/setup.sh
 mkdir -p .gpu/runs
 date -u
-SIM_EPOCHS=${SIM_EPOCHS:-1} DF_FRACTION=${DF_FRACTION:-1} timeout ${T:-560} \
+SIM_EPOCHS=${SIM_EPOCHS:-1} DF_FRACTION=${DF_FRACTION:-1} SIM_CHUNK=4096 timeout ${T:-560} \
   bash checkpoints/sim_pretrain.sh .gpu/data/origin /tmp/sim .gpu/runs Banana > $OUT/sim_pretrain.log 2>&1
 date -u
 cp -r .gpu/runs $OUT/runs
