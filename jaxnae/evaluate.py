@@ -276,8 +276,6 @@ def metrics_json(results: dict) -> dict:
     return out
 
 
-
-
 def run(root: str, out: str, methods, checkpoints: str, objects=None, split: str = "auto",
         skip_bad: bool = False, progress: bool = True, with_generalization: bool = True) -> dict:
     """Evaluate, write every output listed in the module docstring, return the metrics.json dict."""
