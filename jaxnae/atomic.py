@@ -15,6 +15,6 @@ def write_text(path: str, text: str) -> None:
     os.replace(tmp, path)
 
 
-def write_json(path: str, value) -> None:
-    """``write_text`` of ``value`` as indented JSON."""
-    write_text(path, json.dumps(value, indent=1))
+def write_json(path: str, value, default=None) -> None:
+    """``write_text`` of ``value`` as indented JSON (``default``: as ``json.dumps``, for types it cannot write)."""
+    write_text(path, json.dumps(value, indent=1, default=default))

@@ -39,7 +39,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from jaxnae import sharding
+from jaxnae import atomic, sharding
 from sims import aero, objects
 
 FRAME_HZ = 120.0
@@ -530,9 +530,7 @@ def simulate_to_dir(object_name: str, n: int, out: str, seed: int = 0, ranges: R
     summary = {"object": name, "n": n, "seed": seed, "worlds_simulated": tried, "dropped": dropped,
                "ranges": ranges._asdict(), "physics_dt": PHYSICS_DT, "integrator": "RK4",
                "seconds": round(time.time() - t0, 2), "quaternion_order": "w,x,y,z", "up_axis": "y"}
-    with open(os.path.join(folder, "_sim.json.tmp"), "w") as f:
-        json.dump(summary, f, indent=1, default=float)
-    os.replace(os.path.join(folder, "_sim.json.tmp"), os.path.join(folder, "_sim.json"))
+    atomic.write_json(os.path.join(folder, "_sim.json"), summary, default=float)  # numpy scalars in ranges
     return summary
 
 

@@ -23,3 +23,11 @@ def test_a_failed_write_keeps_the_old_file(tmp_path):
     with pytest.raises(TypeError):
         atomic.write_json(str(path), {"a": object()})  # not JSON: fails before anything is written
     assert json.loads(path.read_text()) == {"a": 1}
+
+
+def test_default_converts_what_json_cannot_write(tmp_path):
+    path = tmp_path / "out.json"
+    with pytest.raises(TypeError):
+        atomic.write_json(str(path), {"x": np.float32(0.25)})
+    atomic.write_json(str(path), {"x": np.float32(0.25)}, default=float)
+    assert json.loads(path.read_text()) == {"x": 0.25}
