@@ -23,7 +23,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxnae import kalman, nae, nae_df
+from jaxnae import kalman, nae, nae_df, predictors
 from jaxnae.metrics import FIRST_SPLIT
 
 FIRST_FIT = 2  # first frame whose causal state is a full quadratic fit (3 frames)
@@ -72,13 +72,14 @@ def split_points(key, length, splits: int):
     return jax.random.randint(key, (splits,), FIRST_SPLIT, jnp.maximum(length - 1, FIRST_SPLIT + 1))
 
 
-def nae_terms(params: nae.NAEParams, config: LossConfig, throw: Throw, key, measured_start: bool = False) -> dict:
+def nae_terms(params: nae.NAEParams, config: LossConfig, throw: Throw, key,
+              model: predictors.ModelConfig = predictors.ModelConfig()) -> dict:
     """L1, L2, L3 of one throw (and the NAE rollouts they came from).
 
-    measured_start: physics steps start from the measured positions (``predictors.ModelConfig.measured_start``).
+    model: where the physics steps start (``measured_start``, ``start_window``), as the predictor will run.
     """
     n = throw.mask.shape[0]
-    forced = nae.teacher_forced(params, throw.inputs, throw.dts, throw.position if measured_start else None)
+    forced = predictors.forced_rollout(params, model, throw.inputs, throw.position, throw.dts)
     next_valid = jnp.concatenate([throw.mask[1:], jnp.zeros(1, throw.mask.dtype)])
     # a causal state from fewer than 3 frames has no velocity or acceleration yet: nothing to learn from
     next_valid = next_valid * (jnp.arange(n) >= FIRST_FIT).astype(next_valid.dtype)
@@ -106,9 +107,9 @@ def _belief_loss(config: LossConfig, x, belief: kalman.Gaussian):
 
 
 def nae_df_terms(params: nae_df.NAEDFParams, loss_config: LossConfig, filter_config: nae_df.FilterConfig,
-                 throw: Throw, key, measured_start: bool = False) -> dict:
+                 throw: Throw, key, model: predictors.ModelConfig = predictors.ModelConfig()) -> dict:
     """L1-L3 of the inner NAE and L4 of the filter for one throw."""
-    terms, forced, ks = nae_terms(params.nae, loss_config, throw, key, measured_start)
+    terms, forced, ks = nae_terms(params.nae, loss_config, throw, key, model)
     if loss_config.w_filter == 0.0:
         return terms
     n = throw.mask.shape[0]

@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxnae import lstm
+from jaxnae import states as states_lib
 
 STATE_DIM = 9
 
@@ -96,23 +97,38 @@ def _step(params: NAEParams, carry: lstm.LSTMCarry, embedding, state, dt):
     return carry, hidden, next_state
 
 
-def teacher_forced(params: NAEParams, states, dts, positions=None) -> Rollout:
+def teacher_forced(params: NAEParams, states, dts, positions=None, start_window: int = 0) -> Rollout:
     """One-step predictions from given states.
 
     states: [T, 9] causal states of frames 0..T-1. dts: [T], dts[i] = t_{i+1} - t_i.
-    positions: optional [T, 3] measured positions (m); when given, the physics step from frame i starts from
-    the measured position instead of the causal state's fitted one (the network still reads the causal state).
-    Row i of the result predicts frame i + 1 from frames 0..i.
+    Row i of the result predicts frame i + 1 from frames 0..i. The network reads the causal states; the
+    physics step from frame i starts from
+    - the causal state's fitted p, v (``positions`` None);
+    - the measured position [T, 3] (m) and the causal v (``positions`` given, ``start_window`` 0);
+    - with ``start_window`` W > 0 (needs ``positions``): p, v of the known-acceleration fit
+      (:func:`jaxnae.states.known_acceleration_states`) of the last W measured positions, the acceleration of
+      each frame being NAE's own one-step estimate for it (made from the frames before it), so the start
+      stays causal.
     """
-    start = states if positions is None else states.at[:, :3].set(positions)
+    def body(carry, state):
+        carry, hidden = lstm.step(params.lstm, carry, encode(params, state))
+        return carry, (hidden, carry)
 
-    def body(carry, inputs):
-        state, start, dt = inputs
-        carry, hidden, next_state = _step(params, carry, encode(params, state), start, dt)
-        return carry, Rollout(next_state, hidden, carry)
-
-    _, out = jax.lax.scan(body, lstm.zero_carry(params.lstm), (states, start, dts))
-    return out
+    _, (hidden, carries) = jax.lax.scan(body, lstm.zero_carry(params.lstm), states)
+    acceleration = jax.vmap(lambda h: decode(params, h)[6:9])(hidden)
+    if start_window > 0:
+        if positions is None:
+            raise ValueError("start_window > 0 needs the measured positions")
+        # frame j's acceleration is the estimate made at frame j - 1; frame 0 keeps its causal one
+        given = jnp.concatenate([states[:1, 6:9], acceleration[:-1]])
+        t = jnp.concatenate([jnp.zeros(1, dts.dtype), jnp.cumsum(dts[:-1])])
+        start = states_lib.known_acceleration_states(t, positions, jnp.ones_like(t), given, start_window, states)
+    elif positions is not None:
+        start = states.at[:, :3].set(positions)
+    else:
+        start = states
+    next_state = jax.vmap(propagate)(start, acceleration, dts)
+    return Rollout(next_state, hidden, carries)
 
 
 def free_run(params: NAEParams, carry: lstm.LSTMCarry, hidden, state, dts) -> Rollout:

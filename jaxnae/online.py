@@ -10,7 +10,8 @@ exactly what the offline predictors compute for the newest frame, incrementally:
 - the last ``causal_window`` accepted frames (a window, oldest first), from which the newest frame's causal
   state is fitted (:func:`jaxnae.states.local_quadratic_state`, the same fit as the whole throw's);
 - the LSTM carry after the newest frame and NAE's one-step prediction from it (a one-row
-  :class:`jaxnae.nae.Rollout`, as ``nae.teacher_forced`` makes it; ``measured_start`` honoured);
+  :class:`jaxnae.nae.Rollout`, as ``nae.teacher_forced`` makes it; ``measured_start`` and ``start_window``
+  honoured, the latter with the window's NAE accelerations, one per frame);
 - for NAE-DF, the filter belief after fusing the newest frame's measured position and the previous step's
   NAE acceleration, as :func:`jaxnae.nae_df.filter_observed` does (true Δt between frames).
 
@@ -101,6 +102,7 @@ class OnlineState(NamedTuple):
     t: jax.Array  # [W] s, stamps of the last W accepted frames of the throw, oldest first
     position: jax.Array  # [W, 3] m
     weight: jax.Array  # [W] 1 for accepted frames of the current throw, 0 for empty slots
+    acceleration: jax.Array  # [W, 3] m/s², NAE's one-step estimate of each window frame's acceleration
     frames: jax.Array  # [] int32, frames accepted in the current throw
     rejects: jax.Array  # [] int32, implausible jumps in a row
     causal: jax.Array  # [9] causal state (p, v, a) of the newest frame, SI
@@ -141,6 +143,7 @@ def init(params, config: OnlineConfig | predictors.ModelConfig = OnlineConfig(),
     state = OnlineState(
         config=config, workspace=jax.tree.map(lambda x: jnp.asarray(x, dtype), workspace),
         t=jnp.zeros(w, dtype), position=jnp.zeros((w, 3), dtype), weight=jnp.zeros(w, dtype),
+        acceleration=jnp.zeros((w, 3), dtype),
         frames=jnp.zeros((), jnp.int32), rejects=jnp.zeros((), jnp.int32), causal=zero9,
         forced=nae.Rollout(zero9, jnp.zeros(width, dtype), lstm.zero_carry(inner.lstm)),
         belief=nae_df.initial_belief(config.model.filter, zero9) if is_df else None)
@@ -166,10 +169,18 @@ def _fuse(params, state: OnlineState, t, position) -> OnlineState:
         fused = nae_df._filter_step(params, mcfg.filter, state.belief, dt, state.forced.state[6:9],
                                     state.forced.hidden, position)
         belief = _where(first, nae_df.initial_belief(mcfg.filter, causal), fused)
+    # this frame's acceleration as NAE estimated it at the previous frame (frame 0: its causal one)
+    given = jnp.where(first, causal[6:9], state.forced.state[6:9])
+    a_win = jnp.concatenate([state.acceleration[1:], given[None]])
+    a_win = jnp.where(w_win[:, None] > 0, a_win, given)
     start = causal.at[:3].set(position) if mcfg.measured_start else causal
+    if mcfg.start_window > 0:
+        n = mcfg.start_window
+        p, v = states.known_acceleration_fit(t_win[-n:], p_win[-n:], w_win[-n:], a_win[-n:])
+        start = jnp.where(jnp.sum(w_win[-n:]) >= states.MIN_FIT_FRAMES, jnp.concatenate([p, v, causal[6:9]]), causal)
     carry, hidden, next_state = nae._step(inner, state.forced.carry, nae.encode(inner, causal), start, cfg.dt)
     frames = jnp.minimum(state.frames, jnp.iinfo(jnp.int32).max - 1) + 1
-    return state._replace(t=t_win, position=p_win, weight=w_win, frames=frames, causal=causal,
+    return state._replace(t=t_win, position=p_win, weight=w_win, acceleration=a_win, frames=frames, causal=causal,
                           forced=nae.Rollout(next_state, hidden, carry), belief=belief)
 
 

@@ -35,11 +35,25 @@ class ModelConfig(NamedTuple):
     causal_window: int = states.CAUSAL_WINDOW
     filter: nae_df.FilterConfig = nae_df.FilterConfig()
     measured_start: bool = False  # physics steps start from the measured position, not the fitted one
+    start_window: int = 0  # > 0: physics steps start from p, v fitted over this many frames with NAE's accelerations
 
 
 def forced_rollout(params: nae.NAEParams, config: ModelConfig, inputs, position, dts) -> nae.Rollout:
-    """NAE teacher forced on a throw's causal states, as ``config`` says (see ``measured_start``)."""
-    return nae.teacher_forced(params, inputs, dts, position if config.measured_start else None)
+    """NAE teacher forced on a throw's causal states, its physics starting as ``config`` says
+    (``measured_start``, ``start_window``; see :func:`jaxnae.nae.teacher_forced`)."""
+    check_model_config(config)
+    given = position if (config.measured_start or config.start_window > 0) else None
+    return nae.teacher_forced(params, inputs, dts, given, config.start_window)
+
+
+def check_model_config(config: ModelConfig) -> None:
+    """Raise ValueError for settings that do not go together."""
+    if config.model not in MODELS:
+        raise ValueError(f"model must be one of {MODELS}, not {config.model!r}")
+    if config.start_window < 0 or config.start_window > config.causal_window:
+        raise ValueError(f"start_window = {config.start_window}: must be in 0..causal_window ({config.causal_window})")
+    if config.measured_start and config.start_window > 0:
+        raise ValueError("measured_start and start_window > 0 both choose the start position: set one")
 
 
 class Predictor(NamedTuple):
@@ -51,8 +65,7 @@ class Predictor(NamedTuple):
 
 
 def init_params(config: ModelConfig, key, norm: nae.Normalizer):
-    if config.model not in MODELS:
-        raise ValueError(f"model must be one of {MODELS}, not {config.model!r}")
+    check_model_config(config)
     k_nae, k_df = jax.random.split(key)
     params = nae.init(k_nae, norm, config.width, config.layers)
     return params if config.model == "nae" else nae_df.init(k_df, params)

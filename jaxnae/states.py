@@ -12,6 +12,13 @@ uneven sampling.
   becomes one-sided at the ends of the throw.
 
 The acceleration is the real measured one (gravity plus everything else); it is never filled in.
+
+**Known-acceleration fit** (:func:`known_acceleration_fit`): where the acceleration of every frame of a window is
+given (NAE's own one-step estimates), only p and v of the newest frame are fitted, a straight line through
+the positions minus the acceleration's double integral. On tumbling objects the acceleration changes within
+the 15-frame window of the quadratic fit, and the quadratic's end-point velocity carries that as a bias (real
+banana validation throws: 0.23 m/s rms against the centred fit; the known-acceleration fit over 12 frames
+with NAE's accelerations: 0.09 m/s).
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ from jaxnae import linalg
 
 CAUSAL_WINDOW = 15  # frames (0.125 s at 120 Hz)
 CENTRED_HALF_WINDOW = 7  # frames each side
+MIN_FIT_FRAMES = 3  # fewer frames in a known-acceleration fit's window: the causal state is used instead
 _RIDGE = 1e-10  # on the velocity and acceleration coefficients, only matters with < 3 frames
 
 
@@ -48,6 +56,54 @@ def local_quadratic_state(t, position, mask, k, before: int, after: int):
     coef = coef.at[0].add(position[k])
     # a padded frame gets zeros: its window may hold a single far-away frame, an ill-posed fit
     return jnp.where(mask[k] > 0, coef.reshape(9), 0.0)  # (c0 xyz, c1 xyz, c2 xyz)
+
+
+def known_acceleration_fit(t, position, weight, acceleration):
+    """(p [3], v [3]) of a window's newest frame, given the acceleration of each frame.
+
+    t: [W] s, position: [W, 3] m, weight: [W] (0 for empty slots), acceleration: [W, 3] m/s², oldest first.
+    The positions are modelled as the constant-acceleration steps that :func:`jaxnae.nae.propagate` takes,
+    p_{j+1} = p_j + v_j d_j + ½ a_{j+1} d_j², v_{j+1} = v_j + a_{j+1} d_j (d_j = t_{j+1} - t_j), so
+    p_j = p_k + v_k τ_j + D_j with τ_j = t_j - t_k and D_j fixed by the accelerations; (p_k, v_k) is the weighted
+    least-squares line through p_j - D_j. Needs two weighted frames at distinct times.
+    """
+    t, position, weight, acceleration = (jnp.asarray(x) for x in (t, position, weight, acceleration))
+    d = jnp.diff(t)[:, None]
+    a_next = acceleration[1:]
+    # forward from the oldest frame with zero start: velocity V_j and position F_j
+    vel = jnp.concatenate([jnp.zeros((1, 3), t.dtype), jnp.cumsum(a_next * d, axis=0)])
+    pos = jnp.concatenate([jnp.zeros((1, 3), t.dtype), jnp.cumsum(vel[:-1] * d + 0.5 * a_next * d**2, axis=0)])
+    tau = t - t[-1]
+    offset = pos - pos[-1] - vel[-1] * tau[:, None]  # D_j
+    basis = jnp.stack([jnp.ones_like(tau), tau], axis=-1)  # [W, 2]
+    normal = (basis * weight[:, None]).T @ basis + 1e-12 * jnp.eye(2, dtype=t.dtype)
+    # relative to the newest frame, so float32 keeps sub-millimetre resolution
+    rhs = (basis * weight[:, None]).T @ (position - position[-1] - offset)  # [2, 3]
+    coef = linalg.spd_solve(normal, rhs)
+    return position[-1] + coef[0], coef[1]
+
+
+def known_acceleration_states(t, position, mask, acceleration, window: int, fallback, min_frames: int = MIN_FIT_FRAMES):
+    """[T, 9] states whose p, v are :func:`known_acceleration_fit` over the last ``window`` frames.
+
+    t [T] s, position [T, 3] m, mask [T]; acceleration [T, 3] m/s², the given acceleration of each frame (it
+    is also the state's a). ``fallback`` [T, 9]: the rows used where fewer than ``min_frames`` frames are in
+    the window (the start of a throw) and on padded frames.
+    """
+    t, position, mask, acceleration = (jnp.asarray(x) for x in (t, position, mask, acceleration))
+    n = t.shape[0]
+
+    def one(k):
+        idx = k + jnp.arange(-window + 1, 1)
+        inside = idx >= 0
+        idx = jnp.clip(idx, 0, n - 1)
+        w = jnp.where(inside, mask[idx], 0.0).astype(t.dtype)
+        p, v = known_acceleration_fit(t[idx], position[idx], w, acceleration[idx])
+        return jnp.concatenate([p, v, acceleration[k]]), jnp.sum(w)
+
+    fitted, frames = jax.vmap(one)(jnp.arange(n))
+    use = (frames >= min_frames) & (mask > 0)
+    return jnp.where(use[:, None], fitted, fallback)
 
 
 def push_window(t_win, p_win, w_win, t, position):

@@ -63,6 +63,7 @@ class Config(NamedTuple):
     position_std: float = 1e-3  # m, NAE-DF's measured position noise
     causal_window: int = states.CAUSAL_WINDOW  # frames of the causal quadratic fit of the input states
     measured_start: bool = False  # physics steps start from the measured position, not the fitted one
+    start_window: int = 0  # > 0: physics steps start from p, v fitted to this many frames with NAE's accelerations
     learn_q: bool = True
     seed: int = 0
     split_seed: int = 0
@@ -95,6 +96,7 @@ class TrainData(NamedTuple):
 def model_config(config: Config) -> predictors.ModelConfig:
     return predictors.ModelConfig(model=config.model, width=config.width, layers=config.layers,
                                   causal_window=config.causal_window, measured_start=config.measured_start,
+                                  start_window=config.start_window,
                                   filter=nae_df.FilterConfig(position_std=config.position_std, learn_q=config.learn_q))
 
 
@@ -195,9 +197,9 @@ def make_train(config: Config, train: TrainData, mesh: jax.sharding.Mesh | None 
             position=augment.transform_positions(train.position[idx], rot, pivot, shift),
             dts=train.dts[idx], mask=train.mask[idx], length=train.length[idx])
         if config.model == "nae":
-            terms, _, _ = losses.nae_terms(params, lconf, throw, k_split, mconf.measured_start)
+            terms, _, _ = losses.nae_terms(params, lconf, throw, k_split, mconf)
         else:
-            terms = losses.nae_df_terms(params, lconf, mconf.filter, throw, k_split, mconf.measured_start)
+            terms = losses.nae_df_terms(params, lconf, mconf.filter, throw, k_split, mconf)
         return losses.total(lconf, terms), terms
 
     def batch_loss(trainable, norm, train, idx, key):
@@ -406,7 +408,9 @@ def _parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     defaults = Config()
     helps = {"data": DATA_HELP + "; without it, throws are simulated (needs the [sim] extra)",
-             "object": f"one of {data.OBJECTS}", "model": "nae or nae_df", "out": "output folder"}
+             "object": f"one of {data.OBJECTS}", "model": "nae or nae_df", "out": "output folder",
+             "start_window": "0: physics steps start from the causal quadratic fit's p, v; W > 0 (at most "
+                             "--causal-window): from p, v fitted to the last W frames with NAE's own accelerations"}
     for name, value in defaults._asdict().items():
         flag = "--" + name.replace("_", "-")
         if isinstance(value, bool):
@@ -427,8 +431,10 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     fields = {k: getattr(args, k) for k in Config._fields}
     config = Config(**fields)
-    if config.model not in predictors.MODELS:
-        print(f"error: --model must be one of {predictors.MODELS}", file=sys.stderr)
+    try:
+        predictors.check_model_config(model_config(config))
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
         return 2
     if config.data is None:
         try:

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxnae import nae
 
@@ -49,3 +50,46 @@ def test_free_run_continues_from_the_teacher_forced_state(x64):
     for j in range(1, 5):  # each later row is one physics step from the previous with its own acceleration
         np.testing.assert_allclose(run.state[j], _numpy_step(np.asarray(run.state[j - 1]), np.asarray(run.state[j, 6:9]),
                                                              1 / 120), rtol=1e-12, atol=1e-12)
+
+
+def _numpy_known_acceleration_start(t, positions, acc):
+    """(p, v) of the window's last frame: least squares over (p, v) of its first frame, forward-stepped with
+    ``acc`` (a parametrisation other than the library's), float64."""
+    n = len(t)
+    rows_p, rows_v, vel = [np.zeros(3)], [np.zeros(3)], np.zeros(3)
+    for j in range(1, n):  # the acceleration's own part, from rest at the first frame
+        d = t[j] - t[j - 1]
+        rows_p.append(rows_p[-1] + vel * d + 0.5 * acc[j] * d**2)
+        vel = vel + acc[j] * d
+        rows_v.append(vel)
+    tau = t - t[0]
+    coef = np.linalg.lstsq(np.stack([np.ones(n), tau], 1), positions - np.stack(rows_p), rcond=None)[0]
+    return coef[0] + coef[1] * tau[-1] + rows_p[-1], coef[1] + rows_v[-1]
+
+
+def test_teacher_forced_known_acceleration_start(x64):
+    """start_window W: the physics step from frame i starts from the (p, v) fitted to frames i-W+1..i with NAE's
+    one-step accelerations (frame j's made at frame j - 1); before three frames, from the causal state."""
+    rng = np.random.default_rng()
+    params = _params(jax.random.PRNGKey(int(rng.integers(1 << 30))))
+    t_len, w = 14, 5
+    states = rng.normal(size=(t_len, 9))
+    positions = states[:, :3] + rng.normal(scale=0.01, size=(t_len, 3))
+    dts = rng.uniform(1 / 130, 1 / 110, size=t_len)
+    out = nae.teacher_forced(params, jnp.asarray(states), jnp.asarray(dts), jnp.asarray(positions), w)
+    accel = np.asarray(out.state)[:, 6:9]
+    given = np.concatenate([states[:1, 6:9], accel[:-1]])
+    t = np.concatenate([[0.0], np.cumsum(dts[:-1])])
+    for i in range(t_len):
+        lo = max(0, i - w + 1)
+        if i + 1 - lo >= 3:
+            p, v = _numpy_known_acceleration_start(t[lo:i + 1], positions[lo:i + 1], given[lo:i + 1])
+            start = np.concatenate([p, v, np.zeros(3)])
+        else:
+            start = states[i]
+        np.testing.assert_allclose(np.asarray(out.state[i]), _numpy_step(start, accel[i], dts[i]), atol=1e-9)
+    causal = nae.teacher_forced(params, jnp.asarray(states), jnp.asarray(dts))
+    np.testing.assert_allclose(causal.state[:, 6:9], accel)  # the network is the same; only the start moved
+    assert np.abs(np.asarray(causal.state[3:, :6]) - np.asarray(out.state[3:, :6])).max() > 1e-2
+    with pytest.raises(ValueError, match="positions"):
+        nae.teacher_forced(params, jnp.asarray(states), jnp.asarray(dts), None, w)

@@ -14,9 +14,10 @@ CHECKPOINT = os.path.join(os.path.dirname(__file__), "..", "checkpoints", "nae_d
 DT = 1 / 120
 
 
-def _small_model(kind: str, seed: int = 0, measured_start: bool = False, dtype=jnp.float64):
+def _small_model(kind: str, seed: int = 0, measured_start: bool = False, dtype=jnp.float64, start_window: int = 0):
     """A random NAE / NAE-DF (width 16, 2 layers) with a realistic normaliser, in ``dtype``."""
-    config = predictors.ModelConfig(model=kind, width=16, layers=2, measured_start=measured_start)
+    config = predictors.ModelConfig(model=kind, width=16, layers=2, measured_start=measured_start,
+                                    start_window=start_window)
     norm = nae.Normalizer(jnp.array([0, 1.2, -1, 0, 0, 3, 0, -9, 0.0]), jnp.array([0.5, 0.3, 1, 1, 2, 2, 3, 3, 3.0]))
     params = predictors.init_params(config, jax.random.PRNGKey(seed), norm)
     return jax.tree.map(lambda x: jnp.asarray(x, dtype), params), config
@@ -43,14 +44,15 @@ def _offline(params, config, t, p, horizon):
     return jax.jit(jax.vmap(at))(jnp.arange(n))
 
 
-@pytest.mark.parametrize("kind,measured_start", [("nae", False), ("nae", True), ("nae_df", True)])
-def test_stream_equals_offline_predictor_float64(kind, measured_start):
+@pytest.mark.parametrize("kind,measured_start,start_window",
+                         [("nae", False, 0), ("nae", True, 0), ("nae", False, 8), ("nae_df", True, 0)])
+def test_stream_equals_offline_predictor_float64(kind, measured_start, start_window):
     """The central test: online after frames 0..k == the offline predictor on frames 0..k, every k.
 
     (nae_df with measured_start=False, the shipped setting, is compared in float32 below.)
     """
     with jax.enable_x64(True):
-        params, config = _small_model(kind, measured_start=measured_start)
+        params, config = _small_model(kind, measured_start=measured_start, start_window=start_window)
         t, p = _throw()
         t, p = jnp.asarray(t), jnp.asarray(p)
         horizon = 20
@@ -66,7 +68,7 @@ def test_stream_equals_offline_predictor_float64(kind, measured_start):
         else:
             np.testing.assert_allclose(outs.mean, ref.mean, rtol=0, atol=1e-9)
             np.testing.assert_allclose(outs.cov, ref.cov, rtol=1e-9, atol=1e-14)
-        if kind == "nae":  # the first step starts from the measured or the fitted position, as configured
+        if kind == "nae" and start_window == 0:  # the first step starts from the measured or fitted position
             start = np.asarray(p) if measured_start else np.asarray(outs.state[:, :3])
             v, a = np.asarray(outs.state[:, 3:6]), np.asarray(outs.mean[:, 0, 6:9])
             np.testing.assert_allclose(outs.mean[:, 0, :3], start + v * DT + 0.5 * a * DT**2, atol=1e-12)

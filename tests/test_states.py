@@ -61,3 +61,57 @@ def test_augmentation_keeps_speeds_and_gravity_direction():
         np.testing.assert_allclose(np.linalg.norm(y[1:, :3] - y[:-1, :3], axis=1),
                                    np.linalg.norm(x[1:, :3] - x[:-1, :3], axis=1), rtol=1e-4)
     assert not np.allclose(y[:, 3:6], x[:, 3:6])
+
+
+def _propagated(t, p0, v0, acc):
+    """Positions of frames 0..W-1 stepped the way ``nae.propagate`` steps (acceleration of the next frame),
+    float64 numpy: the model the known-acceleration fit assumes."""
+    p, v, out = np.asarray(p0, float), np.asarray(v0, float), [np.asarray(p0, float)]
+    for j in range(1, len(t)):
+        d = t[j] - t[j - 1]
+        p, v = p + v * d + 0.5 * acc[j] * d**2, v + acc[j] * d
+        out.append(p)
+    return np.stack(out), v
+
+
+def test_known_acceleration_fit_recovers_the_newest_state_and_is_least_squares(x64):
+    rng = np.random.default_rng()
+    w = 10
+    t = np.cumsum(rng.uniform(1 / 140, 1 / 100, size=w))
+    acc = np.array([0, -9.81, 0]) + rng.normal(scale=4.0, size=(w, 3))  # fast-changing, as on a tumbling object
+    pos, v_end = _propagated(t, rng.normal(size=3), rng.normal(scale=3.0, size=3), acc)
+    weight = np.ones(w)
+    p, v = states.known_acceleration_fit(t, pos, weight, acc)
+    np.testing.assert_allclose(p, pos[-1], atol=1e-10)
+    np.testing.assert_allclose(v, v_end, atol=1e-8)
+    # a quadratic fit to the same positions misses the velocity: what the known acceleration buys
+    quad = np.asarray(states.local_quadratic_state(t, pos, weight, w - 1, before=w - 1, after=0))
+    assert np.abs(quad[3:6] - v_end).max() > 1e-3
+    # with noise and empty slots: the weighted least-squares line through p_j - D_j (numpy reference)
+    noisy = pos + rng.normal(scale=1e-3, size=pos.shape)
+    weight[:3] = 0.0
+    p, v = states.known_acceleration_fit(t, noisy, weight, acc)
+    d_offset = pos - pos[-1] - v_end * (t - t[-1])[:, None]  # D_j, the acceleration's part of the positions
+    basis = np.stack([np.ones(w), t - t[-1]], 1)[3:]
+    coef = np.linalg.lstsq(basis, (noisy - d_offset)[3:], rcond=None)[0]
+    np.testing.assert_allclose(p, coef[0], atol=1e-9)
+    np.testing.assert_allclose(v, coef[1], atol=1e-7)
+
+
+def test_known_acceleration_states_fall_back_at_the_start_and_on_padding(x64):
+    rng = np.random.default_rng()
+    n, w = 20, 6
+    t = np.cumsum(np.full(n, 1 / 120))
+    acc = rng.normal(size=(n, 3))
+    pos, _ = _propagated(t, np.zeros(3), np.array([1.0, 4.0, 5.0]), acc)
+    mask = np.ones(n)
+    mask[17:] = 0.0
+    fallback = rng.normal(size=(n, 9))
+    out = np.asarray(states.known_acceleration_states(t, pos, mask, acc, w, fallback))
+    np.testing.assert_array_equal(out[:2], fallback[:2])  # one or two frames: too few to fit
+    np.testing.assert_array_equal(out[17:], fallback[17:])  # padded frames
+    for k in (2, 9, 16):  # from three frames on: the fit of the last (up to) w frames, a = the given one
+        lo = max(0, k - w + 1)
+        p, v = states.known_acceleration_fit(t[lo:k + 1], pos[lo:k + 1], np.ones(k + 1 - lo), acc[lo:k + 1])
+        np.testing.assert_allclose(out[k], np.concatenate([p, v, acc[k]]), atol=1e-9)
+    np.testing.assert_allclose(out[2:17, :3], pos[2:17], atol=1e-9)  # noise-free: exact

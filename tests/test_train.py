@@ -136,3 +136,13 @@ def test_normalizer_pools_the_augmented_copies_of_real_frames_only():
     # the wrong poolings fail: one copy only, or the padded frames counted
     assert not np.allclose(got.std, np.maximum(full[0][mask > 0].std(0), 1e-3), rtol=1e-3)
     assert not np.allclose(got.mean, np.concatenate(full).reshape(-1, 9).mean(0), atol=1e-2)
+
+
+@pytest.mark.parametrize("flags,message", [(["--start-window", "16"], "start_window = 16"),
+                                           (["--start-window", "8", "--measured-start"], "measured_start"),
+                                           (["--model", "lstm"], "model must be one of")])
+def test_conflicting_model_flags_are_refused_before_training(tmp_path, capsys, flags, message):
+    code = train.main(["--data", str(tmp_path), "--object", "Banana", "--out", str(tmp_path / "run"), *flags])
+    assert code == 2
+    assert message in capsys.readouterr().err
+    assert not os.path.exists(tmp_path / "run")
