@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from benchmarks import scaling
@@ -103,3 +104,20 @@ def test_latency_keeps_the_rows_measured_before_a_stop(tmp_path, monkeypatch):
     latency.main(args)
     done = json.loads(out.read_text())
     assert done["complete"] is True and [r["model"] for r in done["rows"]] == ["nae", "nae_df"]
+
+
+def test_start_state_rows_on_smooth_flights(synthetic_root, tmp_path):
+    """On noise-free drag flights the causal quadratic start is nearly exact, and so is the goal reached by
+    integrating the recorded acceleration from it: checks the comparison and the integration."""
+    from benchmarks import start_state
+
+    out = tmp_path / "start.json"
+    assert start_state.main(["--data", synthetic_root, "--json", str(out), "--objects", "Banana", "--windows", "8"]) == 0
+    result = json.loads(out.read_text())
+    rows = {r["estimator"]: r for r in result["rows"]}
+    assert set(rows) == {"quadratic", "known_acc_8", "nae_df_filter"}
+    assert all(np.isfinite(v) for r in rows.values() for k, v in r.items() if k.endswith(("_mm", "_s", "0.1")))
+    quad = rows["quadratic"]
+    assert quad["velocity_rms_m_s"] < 0.01 and quad["position_rms_mm"] < 0.1
+    assert quad["goal_error_cm_0.1"] < 0.2 and quad["goal_error_cm_0.3"] < 0.5
+    assert "| Banana | known_acc_8 |" in (tmp_path / "start.md").read_text()
