@@ -64,11 +64,12 @@ class Predictor(NamedTuple):
     goal_beliefs: Callable | None = None  # -> (mean [B, T, 3], cov [B, T, 3, 3]) where a covariance exists
 
 
-def init_params(config: ModelConfig, key, norm: nae.Normalizer):
+def init_params(config: ModelConfig, key, norm: nae.Normalizer, **filter_init):
+    """Random parameters; ``filter_init``: NAE-DF's initial noise (``q_std``, ``r_std`` of :func:`nae_df.init`)."""
     check_model_config(config)
     k_nae, k_df = jax.random.split(key)
     params = nae.init(k_nae, norm, config.width, config.layers)
-    return params if config.model == "nae" else nae_df.init(k_df, params)
+    return params if config.model == "nae" else nae_df.init(k_df, params, **filter_init)
 
 
 def inner_nae(params) -> nae.NAEParams:

@@ -61,6 +61,10 @@ class Config(NamedTuple):
     shift_xz: float = 0.5  # m
     shift_y: float = 0.1  # m
     position_std: float = 1e-3  # m, NAE-DF's measured position noise
+    init_q_std_position: float = 1e-4  # m per step: NAE-DF's process noise Q at the start (learned if learn_q)
+    init_q_std_velocity: float = 1e-3  # m/s per step
+    init_q_std_acceleration: float = 1.0  # m/s² per step
+    init_r_std: float = 3.0  # m/s²: NAE-DF's acceleration measurement noise R_t at the start (the noise head's bias)
     causal_window: int = states.CAUSAL_WINDOW  # frames of the causal quadratic fit of the input states
     measured_start: bool = False  # physics steps start from the measured position, not the fitted one
     start_window: int = 0  # > 0: physics steps start from p, v fitted to this many frames with NAE's accelerations
@@ -98,6 +102,12 @@ def model_config(config: Config) -> predictors.ModelConfig:
                                   causal_window=config.causal_window, measured_start=config.measured_start,
                                   start_window=config.start_window,
                                   filter=nae_df.FilterConfig(position_std=config.position_std, learn_q=config.learn_q))
+
+
+def filter_init(config: Config) -> dict:
+    """NAE-DF's initial noise (``nae_df.init``'s q_std, r_std)."""
+    return {"q_std": (config.init_q_std_position, config.init_q_std_velocity, config.init_q_std_acceleration),
+            "r_std": config.init_r_std}
 
 
 def loss_config(config: Config) -> losses.LossConfig:
@@ -211,7 +221,7 @@ def make_train(config: Config, train: TrainData, mesh: jax.sharding.Mesh | None 
 
     def init(key) -> TrainState:
         k_norm, k_params = jax.random.split(jax.random.fold_in(key, 2**31 - 1))
-        params = predictors.init_params(mconf, k_params, normalizer_of(train, aconf, k_norm))
+        params = predictors.init_params(mconf, k_params, normalizer_of(train, aconf, k_norm), **filter_init(config))
         trainable, _ = _split_norm(params)
         return sharding.replicate(TrainState(params, opt.init(trainable), jnp.zeros((), jnp.int32), key), mesh)
 

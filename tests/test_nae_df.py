@@ -115,3 +115,22 @@ def test_gradients_through_the_filter(x64):
         return jnp.sum(nll) + jnp.sum(jax.vmap(kalman.gaussian_nll)(target[:11], jax.tree.map(lambda x: x[:11], filtered)))
 
     check_grads(loss, (params.log_q, params.noise_head.weight, pos), order=1, modes=["rev"], atol=1e-4, rtol=1e-4)
+
+
+def test_initial_noise_is_what_the_training_config_asks(x64):
+    """train.Config's init_q_std_* / init_r_std reach NAE-DF's Q and R at the start (R up to the small head
+    weights), through predictors.init_params."""
+    from jaxnae import train
+
+    config = train.Config(model="nae_df", width=16, layers=1, init_q_std_velocity=0.02, init_r_std=0.7)
+    norm = nae.Normalizer(jnp.zeros(9), jnp.ones(9))
+    params = predictors.init_params(train.model_config(config), jax.random.PRNGKey(0), norm,
+                                    **train.filter_init(config))
+    np.testing.assert_allclose(np.sqrt(np.exp(np.asarray(params.log_q))),
+                               np.repeat([1e-4, 0.02, 1.0], 3), rtol=1e-5)
+    r = nae_df.measurement_noise(params, nae_df.FilterConfig(), jnp.zeros(16))
+    np.testing.assert_allclose(np.asarray(r), (0.7**2 + 0.05**2) * np.eye(3), rtol=1e-5, atol=1e-12)
+    default = predictors.init_params(train.model_config(train.Config(model="nae_df", width=16, layers=1)),
+                                     jax.random.PRNGKey(0), norm)
+    assert not np.allclose(np.asarray(nae_df.measurement_noise(default, nae_df.FilterConfig(), jnp.zeros(16))),
+                           np.asarray(r))
