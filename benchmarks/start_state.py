@@ -2,7 +2,7 @@
 
     python -m benchmarks.start_state --data DIR --json OUT.json [--objects Banana ...] [--windows 6,8,12,15]
 
-On each object's validation split, for the frames k with a full window on both sides, the start state (p, v)
+On each object's validation split (``--split``), for the frames k with a full window on both sides, the start state (p, v)
 of every causal estimator is compared with the centred 15-frame fit (the training target, which also sees
 7 frames after k):
 
@@ -65,8 +65,8 @@ def estimator_starts(trajectories, nae_params, nae_config, df_params, df_config,
     return {k: np.asarray(v, np.float64) for k, v in out.items()}, np.asarray(centred, np.float64)
 
 
-def object_rows(root: str, object_name: str, checkpoints: str, windows) -> list:
-    dataset, _ = data.load_dataset(root, [object_name], split="val", seed=0)
+def object_rows(root: str, object_name: str, checkpoints: str, windows, split: str = "val") -> list:
+    dataset, _ = data.load_dataset(root, [object_name], split=split, seed=0)
     tr = dataset.trajectories
     nae_params, nae_config, _ = load_params(checkpoint_path(checkpoints, "nae", object_name))
     df_params, df_config, _ = load_params(checkpoint_path(checkpoints, "nae_df", object_name))
@@ -100,7 +100,7 @@ def object_rows(root: str, object_name: str, checkpoints: str, windows) -> list:
 def markdown(result: dict) -> str:
     lines = [f"# Start-state error against the centred fit ({result['date']}, {result['machine']['host']}, "
              f"{result['machine']['cpus']} cpus)", "",
-             "Validation split; goal error when the recorded future acceleration is integrated from the start.", "",
+             f"Split: {result['split']}; goal error when the recorded future acceleration is integrated from the start.", "",
              "| object | estimator | p rms (mm) | v rms (m/s) | goal error 0.1 / 0.2 / 0.3 s (cm) |",
              "|---|---|---|---|---|"]
     for r in result["rows"]:
@@ -117,14 +117,15 @@ def main(argv=None) -> int:
     ap.add_argument("--json", required=True, help="output JSON (a .md table is written beside it)")
     ap.add_argument("--checkpoints", default=os.path.join(os.path.dirname(__file__), "..", "checkpoints"))
     ap.add_argument("--objects", nargs="+", default=list(data.OBJECTS))
-    ap.add_argument("--windows", default="6,8,12,15", help="known-acceleration fit windows (frames)")
+    ap.add_argument("--windows", default="4,6,8,12", help="known-acceleration fit windows (frames)")
+    ap.add_argument("--split", default="val", choices=["train", "val", "all"], help="throws of the dev data (seed 0)")
     args = ap.parse_args(argv)
     windows = [int(w) for w in args.windows.split(",")]
     rows = []
     for name in args.objects:
-        rows.extend(object_rows(args.data, name, args.checkpoints, windows))
+        rows.extend(object_rows(args.data, name, args.checkpoints, windows, args.split))
     result = {"machine": {"host": platform.node() or platform.machine(), "cpus": os.cpu_count(),
-                          "jax": jax.__version__},
+                          "jax": jax.__version__}, "split": args.split, "checkpoints": args.checkpoints,
               "date": datetime.date.today().isoformat(), "rows": rows}
     atomic.write_json(args.json, result)
     md = markdown(result)
