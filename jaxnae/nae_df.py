@@ -46,12 +46,18 @@ class NAEDFParams(NamedTuple):
     log_q: jax.Array  # [9] log of Q's diagonal (per step variance; m², m²/s², m²/s⁴)
 
 
-def init(key, nae_params: nae.NAEParams, q_std=(1e-4, 1e-3, 1.0), r_std: float = 3.0) -> NAEDFParams:
+INIT_Q_STD = (1e-4, 1e-3, 1.0)  # m, m/s, m/s² per step
+INIT_R_STD = 3.0  # m/s²
+
+
+def init(key, nae_params: nae.NAEParams, q_std=INIT_Q_STD, r_std: float = INIT_R_STD) -> NAEDFParams:
     """Noise head starting near R = r_std² I, Q = diag(q_std²) per step (m, m/s, m/s²).
 
     Measured with trained NAEs on validation throws (Gourd): R ≈ (3 m/s²)² and an acceleration random walk of
     1 m/s² per step make the untrained filter predict about as well as NAE alone; a filter that trusts NAE's
-    one-step accelerations more (R ≈ (0.1 m/s²)²) biases the velocity it starts predictions from.
+    one-step accelerations more (R ≈ (0.1 m/s²)²) biases the velocity it starts predictions from. With an NAE
+    trained for the known-acceleration start (``ModelConfig.start_window``) R = (1 m/s²)², Q_v = (0.01 m/s)² did
+    better (Banana: filtered velocity 0.086 m/s rms against 0.119 with these defaults).
     """
     width = nae_params.decoder.weight.shape[0]
     head = nae.init_dense(key, width, 6)

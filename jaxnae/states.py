@@ -17,8 +17,8 @@ The acceleration is the real measured one (gravity plus everything else); it is 
 given (NAE's own one-step estimates), only p and v of the newest frame are fitted, a straight line through
 the positions minus the acceleration's double integral. On tumbling objects the acceleration changes within
 the 15-frame window of the quadratic fit, and the quadratic's end-point velocity carries that as a bias (real
-banana validation throws: 0.23 m/s rms against the centred fit; the known-acceleration fit over 12 frames
-with NAE's accelerations: 0.09 m/s).
+banana validation throws: 0.225 m/s rms against the centred fit; the known-acceleration fit over 8 frames
+with NAE's accelerations: 0.081 m/s; ``python -m benchmarks.start_state``).
 """
 
 from __future__ import annotations

@@ -61,10 +61,10 @@ class Config(NamedTuple):
     shift_xz: float = 0.5  # m
     shift_y: float = 0.1  # m
     position_std: float = 1e-3  # m, NAE-DF's measured position noise
-    init_q_std_position: float = 1e-4  # m per step: NAE-DF's process noise Q at the start (learned if learn_q)
-    init_q_std_velocity: float = 1e-3  # m/s per step
-    init_q_std_acceleration: float = 1.0  # m/s² per step
-    init_r_std: float = 3.0  # m/s²: NAE-DF's acceleration measurement noise R_t at the start (the noise head's bias)
+    init_q_std_position: float = nae_df.INIT_Q_STD[0]  # m per step: NAE-DF's process noise Q at the start
+    init_q_std_velocity: float = nae_df.INIT_Q_STD[1]  # m/s per step (Q is learned if learn_q)
+    init_q_std_acceleration: float = nae_df.INIT_Q_STD[2]  # m/s² per step
+    init_r_std: float = nae_df.INIT_R_STD  # m/s²: NAE-DF's acceleration noise R_t at the start (the head's bias)
     causal_window: int = states.CAUSAL_WINDOW  # frames of the causal quadratic fit of the input states
     measured_start: bool = False  # physics steps start from the measured position, not the fitted one
     start_window: int = 0  # > 0: physics steps start from p, v fitted to this many frames with NAE's accelerations
