@@ -53,7 +53,8 @@ def check_model_config(config: ModelConfig) -> None:
     if config.start_window < 0 or config.start_window > config.causal_window:
         raise ValueError(f"start_window = {config.start_window}: must be in 0..causal_window ({config.causal_window})")
     if config.measured_start and config.start_window > 0:
-        raise ValueError("measured_start and start_window > 0 both choose the start position: set one")
+        raise ValueError("measured_start and start_window > 0 both choose the start position: set one "
+                         "(--measured-start needs --start-window 0)")
 
 
 class Predictor(NamedTuple):

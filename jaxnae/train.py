@@ -62,12 +62,12 @@ class Config(NamedTuple):
     shift_y: float = 0.1  # m
     position_std: float = 1e-3  # m, NAE-DF's measured position noise
     init_q_std_position: float = nae_df.INIT_Q_STD[0]  # m per step: NAE-DF's process noise Q at the start
-    init_q_std_velocity: float = nae_df.INIT_Q_STD[1]  # m/s per step (Q is learned if learn_q)
+    init_q_std_velocity: float = 0.01  # m/s per step (Q is learned if learn_q; nae_df.init's 1e-3 suits start_window 0)
     init_q_std_acceleration: float = nae_df.INIT_Q_STD[2]  # m/s² per step
-    init_r_std: float = nae_df.INIT_R_STD  # m/s²: NAE-DF's acceleration noise R_t at the start (the head's bias)
+    init_r_std: float = 1.0  # m/s²: NAE-DF's acceleration noise R_t at the start (nae_df.init's 3 suits start_window 0)
     causal_window: int = states.CAUSAL_WINDOW  # frames of the causal quadratic fit of the input states
     measured_start: bool = False  # physics steps start from the measured position, not the fitted one
-    start_window: int = 0  # > 0: physics steps start from p, v fitted to this many frames with NAE's accelerations
+    start_window: int = 8  # > 0: physics steps start from p, v fitted to this many frames with NAE's accelerations
     learn_q: bool = True
     seed: int = 0
     split_seed: int = 0
@@ -366,6 +366,11 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
     best = {"val_leading_time_s": -1.0}
     if resume and os.path.exists(last_path):
         state, meta = _load_train_state(last_path, state)
+        saved = model_config_from_dict(meta["model_config"])
+        if saved != mconf:  # e.g. a run started before a default changed, resumed without its flags
+            diffs = "; ".join(f"{k} {getattr(saved, k)!r} there, {getattr(mconf, k)!r} here"
+                              for k in mconf._fields if getattr(saved, k) != getattr(mconf, k))
+            raise ValueError(f"{last_path}: its model differs from this run's ({diffs}); resume with its flags")
         best = meta.get("best", best)
         print(f"resumed from {last_path} at epoch {int(state.epoch)}", file=sys.stderr)
     elif config.init_from:

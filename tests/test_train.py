@@ -61,6 +61,10 @@ def test_killed_run_resumes_to_the_same_parameters(synthetic_root, tmp_path):
         np.testing.assert_array_equal(a, b)
     for a, b in zip(_leaves(str(tmp_path / "ref" / "best.npz")), _leaves(str(out / "best.npz"))):
         np.testing.assert_array_equal(a, b)
+    # resuming with another model (here: another start) is refused, naming what differs
+    other = subprocess.run(_cmd(synthetic_root, out, *epochs, "--resume", "--start-window", "4"),
+                           capture_output=True, text=True)
+    assert other.returncode == 1 and "start_window 8 there, 4 here" in other.stderr, other.stderr
 
 
 def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(synthetic_root, tmp_path):
