@@ -50,7 +50,9 @@ def three_catches():
     scene = catch.build("banana", config)
     run = catch.make_runner(scene, catch.predictor("oracle", config.horizon), per_world=True)
     offsets = jnp.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.25, 0.0, 0.0]])  # dataset frame: 25 cm in X
-    keys = throws.world_keys(np.random.SeedSequence().entropy % 2**31, 0, 3)
+    # fixed throws: even the oracle loses a few percent of random throws (bounced out of the net), so 2 of 2
+    # random throws made this test fail now and then; the success rate itself is the benchmark's (sims.catch)
+    keys = throws.world_keys(0, 0, 3)
     rec, worlds = run(keys, offsets)
     return scene, rec, worlds, catch.classify(rec, worlds, config, scene.arm)
 
