@@ -1,10 +1,10 @@
 """How well is the state known that a prediction starts from? Causal estimators against the centred fit.
 
-    python -m benchmarks.start_state --data DIR --json OUT.json [--objects Banana ...] [--windows 6,8,12,15]
+    python -m benchmarks.start_state --data DIR --json OUT.json [--objects Banana ...] [--windows 4,6,8,12]
 
-On each object's validation split (``--split``), for the frames k with a full window on both sides, the start state (p, v)
-of every causal estimator is compared with the centred 15-frame fit (the training target, which also sees
-7 frames after k):
+On each object's validation split (``--split``), for the frames k with a full window on both sides, the start
+state (p, v) of every causal estimator is compared with the centred 15-frame fit (the training target, which
+also sees 7 frames after k):
 
 - ``quadratic``: the causal quadratic fit of the last 15 frames (every model's input state);
 - ``known_acc_W``: :func:`jaxnae.states.known_acceleration_fit` over the last W frames, with the shipped NAE's
@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import platform
 
@@ -28,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnae import atomic, data, nae_df, predictors, states
+from jaxnae import atomic, data, nae, nae_df, predictors, states
 from jaxnae.evaluate import checkpoint_path
 from jaxnae.train import load_params
 
@@ -51,8 +50,7 @@ def estimator_starts(trajectories, nae_params, nae_config, df_params, df_config,
     dts = jax.vmap(predictors.time_steps)(t, jnp.asarray(trajectories.length))
     forced = jax.vmap(lambda i, p, d: predictors.forced_rollout(nae_params, nae_config,
                                                                  i, p, d))(inputs, position, dts)
-    # frame j's acceleration as NAE estimated it at frame j - 1 (frame 0: its causal one)
-    given = jnp.concatenate([inputs[:, :1, 6:9], forced.state[:, :-1, 6:9]], axis=1)
+    given = jax.vmap(nae.estimated_accelerations)(inputs, forced.state[..., 6:9])
     out = {"quadratic": inputs[..., :6]}
     for w in windows:
         fit = jax.vmap(lambda tt, p, m, a, x: states.known_acceleration_states(tt, p, m, a, w, x))

@@ -119,8 +119,7 @@ def teacher_forced(params: NAEParams, states, dts, positions=None, start_window:
     if start_window > 0:
         if positions is None:
             raise ValueError("start_window > 0 needs the measured positions")
-        # frame j's acceleration is the estimate made at frame j - 1; frame 0 keeps its causal one
-        given = jnp.concatenate([states[:1, 6:9], acceleration[:-1]])
+        given = estimated_accelerations(states, acceleration)
         t = jnp.concatenate([jnp.zeros(1, dts.dtype), jnp.cumsum(dts[:-1])])
         start = states_lib.known_acceleration_states(t, positions, jnp.ones_like(t), given, start_window, states)
     elif positions is not None:
@@ -129,6 +128,12 @@ def teacher_forced(params: NAEParams, states, dts, positions=None, start_window:
         start = states
     next_state = jax.vmap(propagate)(start, acceleration, dts)
     return Rollout(next_state, hidden, carries)
+
+
+def estimated_accelerations(states, acceleration):
+    """[T, 3] m/s²: each frame's acceleration as NAE estimated it at the frame before (the teacher-forced
+    ``acceleration`` [T, 3] shifted by one); frame 0 keeps its causal state's (``states`` [T, 9])."""
+    return jnp.concatenate([states[:1, 6:9], acceleration[:-1]])
 
 
 def free_run(params: NAEParams, carry: lstm.LSTMCarry, hidden, state, dts) -> Rollout:

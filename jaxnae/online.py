@@ -102,7 +102,7 @@ class OnlineState(NamedTuple):
     t: jax.Array  # [W] s, stamps of the last W accepted frames of the throw, oldest first
     position: jax.Array  # [W, 3] m
     weight: jax.Array  # [W] 1 for accepted frames of the current throw, 0 for empty slots
-    acceleration: jax.Array  # [W, 3] m/s², NAE's one-step estimate of each window frame's acceleration
+    acceleration: jax.Array  # [W, 3] m/s², NAE's estimate of each window frame's acceleration (start_window > 0; else zeros)
     frames: jax.Array  # [] int32, frames accepted in the current throw
     rejects: jax.Array  # [] int32, implausible jumps in a row
     causal: jax.Array  # [9] causal state (p, v, a) of the newest frame, SI
@@ -169,12 +169,13 @@ def _fuse(params, state: OnlineState, t, position) -> OnlineState:
         fused = nae_df._filter_step(params, mcfg.filter, state.belief, dt, state.forced.state[6:9],
                                     state.forced.hidden, position)
         belief = _where(first, nae_df.initial_belief(mcfg.filter, causal), fused)
-    # this frame's acceleration as NAE estimated it at the previous frame (frame 0: its causal one)
-    given = jnp.where(first, causal[6:9], state.forced.state[6:9])
-    a_win = jnp.concatenate([state.acceleration[1:], given[None]])
-    a_win = jnp.where(w_win[:, None] > 0, a_win, given)
     start = causal.at[:3].set(position) if mcfg.measured_start else causal
+    a_win = state.acceleration  # kept (and used) only with the known-acceleration start
     if mcfg.start_window > 0:
+        # this frame's acceleration as NAE estimated it at the previous frame (frame 0: its causal one)
+        given = jnp.where(first, causal[6:9], state.forced.state[6:9])
+        a_win = jnp.concatenate([state.acceleration[1:], given[None]])
+        a_win = jnp.where(w_win[:, None] > 0, a_win, given)
         n = mcfg.start_window
         p, v = states.known_acceleration_fit(t_win[-n:], p_win[-n:], w_win[-n:], a_win[-n:])
         start = jnp.where(jnp.sum(w_win[-n:]) >= states.MIN_FIT_FRAMES, jnp.concatenate([p, v, causal[6:9]]), causal)
