@@ -54,6 +54,7 @@ class Rollout(NamedTuple):
     state: jax.Array  # [S, 9] predicted next states, SI
     hidden: jax.Array  # [S, width] LSTM top-layer outputs E'_{i+1} (what the DF's noise head reads)
     carry: lstm.LSTMCarry | None = None  # [S, layers, width] each: LSTM state after the step (teacher forced only)
+    start: jax.Array | None = None  # [S, 9] the state each physics step started from (teacher forced only)
 
 
 def dense(params: Dense, x):
@@ -127,7 +128,7 @@ def teacher_forced(params: NAEParams, states, dts, positions=None, start_window:
     else:
         start = states
     next_state = jax.vmap(propagate)(start, acceleration, dts)
-    return Rollout(next_state, hidden, carries)
+    return Rollout(next_state, hidden, carries, start)
 
 
 def estimated_accelerations(states, acceleration):
@@ -168,7 +169,7 @@ def rollout_from(params: NAEParams, forced: Rollout, k, dts, steps: int | None =
     later = jnp.take(dts, jnp.clip(k + 1 + jnp.arange(steps - 1), 0, n - 1))
     first = take(forced, k)
     rest = free_run(params, first.carry, first.hidden, first.state, later)
-    return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first._replace(carry=None), rest)
+    return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first._replace(carry=None, start=None), rest)
 
 
 def reconstruct(params: NAEParams, states):

@@ -7,6 +7,20 @@ State x = (p, v, a) ∈ R⁹, SI units, y up.
 - Measurement (eq. 6-8): z_t = NAE's acceleration estimate for frame t, C = [0 0 I], noise R_t = L_t L_tᵀ + r²I from
   a small head on the LSTM output (L_t lower triangular with a positive diagonal, plus a floor r²I, so R_t is
   positive definite by construction). Covariances are updated in Joseph form.
+- Which of NAE's estimates is frame t's (``FilterConfig.aligned_acceleration``): A carries the acceleration of
+  frame t's belief over the step t → t+1, and NAE's output after reading frame t is its estimate for exactly that
+  step (what :func:`jaxnae.nae.propagate` applies over it), so that is the z_t fused into frame t's belief. Then the
+  filter integrates the same accelerations as NAE: with R_t → 0 and NAE's start (p, v) the NAE-DF mean is NAE's
+  prediction (tested). Pairing frame t with the estimate made one frame earlier (``aligned_acceleration=False``,
+  how the files trained before 2026-12-16 session 7 ran) applies every acceleration one step late; on the
+  Banana validation split that alone cost the untrained filter 0.03 s of Leading Time (0.268 → 0.241 s).
+- Where a prediction starts (``FilterConfig.nae_start``): from the belief after the last observed frame, its
+  mean's position and velocity replaced by the (p, v) NAE's own physics step starts from there
+  (``ModelConfig.start_window``: the known-acceleration fit of the last W positions), its covariance the
+  filter's. The NAE inside is trained for that start; the filter's own (p, v), from a random-walk model of
+  velocity, is a different estimate, and on validation throws predictions from it were worse (untrained
+  filter, aligned, R = 1², Q_v = 0.01²: Paige 0.153 against 0.253 s, Gourd 0.192 against 0.252 s, Bamboo 0.182
+  against 0.325 s). The filtered beliefs while observing (L4's first sum) keep the filter's own mean.
 - How the mocap positions enter (the paper leaves it open): while frames arrive, the measured position is fused
   too, with a small fixed noise ``position_std`` (C = [I 0 0]); once prediction starts, only NAE's acceleration
   is measured. So the filter tracks position and velocity from the data and the network supplies the part of
@@ -38,6 +52,8 @@ class FilterConfig(NamedTuple):
     min_accel_std: float = 0.05  # m/s², R_t ⪰ min_accel_std² I
     init_std: tuple = (1e-3, 3.0, 10.0)  # m, m/s, m/s²: prior std of (p, v, a) at the first frame
     learn_q: bool = True
+    aligned_acceleration: bool = True  # frame t fuses NAE's estimate for the step t → t+1 (see the module doc)
+    nae_start: bool = True  # predictions start from NAE's (p, v) with the filter's covariance (see the module doc)
 
 
 class NAEDFParams(NamedTuple):
@@ -87,14 +103,24 @@ def initial_belief(config: FilterConfig, state0) -> kalman.Gaussian:
     return kalman.Gaussian(state0, jnp.diag(std**2))
 
 
+def _fuse_acceleration(params: NAEDFParams, config: FilterConfig, belief, acceleration, hidden):
+    """Fuse NAE's acceleration [3] (noise from the LSTM output ``hidden``) into ``belief``, no time step."""
+    return kalman.update(belief, acceleration, _ACC, measurement_noise(params, config, hidden))[0]
+
+
 def _filter_step(params: NAEDFParams, config: FilterConfig, belief, dt, acceleration, hidden, position=None):
     """Predict over dt, then fuse NAE's acceleration and, if given, the measured position [3]."""
     belief = kalman.predict(belief, kalman.constant_acceleration_transition(dt), process_noise(params, config))
-    r_acc = measurement_noise(params, config, hidden)
     if position is None:
-        return kalman.update(belief, acceleration, _ACC, r_acc)[0]
+        return _fuse_acceleration(params, config, belief, acceleration, hidden)
+    r_acc = measurement_noise(params, config, hidden)
     r_joint = jax.scipy.linalg.block_diag(config.position_std**2 * jnp.eye(3, dtype=r_acc.dtype), r_acc)
     return kalman.update(belief, jnp.concatenate([position, acceleration]), _POS_ACC, r_joint)[0]
+
+
+def _lead(config: FilterConfig) -> int:
+    """Rows of NAE's rollout between a frame and the estimate fused into it: row t (aligned) or t - 1."""
+    return 1 if config.aligned_acceleration else 0
 
 
 def filter_observed(params: NAEDFParams, config: FilterConfig, states, positions, dts, forced: nae.Rollout):
@@ -102,16 +128,21 @@ def filter_observed(params: NAEDFParams, config: FilterConfig, states, positions
 
     states: [T, 9] causal states; positions: [T, 3] measured (m); dts: [T] (dts[i] = t_{i+1} - t_i);
     forced: NAE's teacher-forced rollout. Returns a Gaussian with mean [T, 9], cov [T, 9, 9]; row i is the
-    belief after fusing frame i.
+    belief after fusing frame i (its measured position and NAE's acceleration for it).
     """
     first = initial_belief(config, states[0])
+    lead = _lead(config)
+    if lead:
+        first = _fuse_acceleration(params, config, first, forced.state[0, 6:9], forced.hidden[0])
 
     def body(belief, inputs):
         dt, acc, hidden, position = inputs
         belief = _filter_step(params, config, belief, dt, acc, hidden, position)
         return belief, belief
 
-    inputs = (dts[:-1], forced.state[:-1, 6:9], forced.hidden[:-1], positions[1:])
+    n = states.shape[0]
+    rows = slice(lead, n - 1 + lead)
+    inputs = (dts[:-1], forced.state[rows, 6:9], forced.hidden[rows], positions[1:])
     _, rest = jax.lax.scan(body, first, inputs)
     return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, rest)
 
@@ -120,14 +151,16 @@ def predict_from(params: NAEDFParams, config: FilterConfig, filtered: kalman.Gau
                  steps: int | None = None) -> kalman.Gaussian:
     """Beliefs for frames k+1, k+2, … after observing frames 0..k (NAE free running, acceleration fused only).
 
-    filtered: :func:`filter_observed`'s beliefs (row k is used). dts: [N] (dts[i] the step from frame i to
+    filtered: :func:`filter_observed`'s beliefs (row k is used; with ``config.nae_start`` its covariance and
+    acceleration, the position and velocity being ``forced.start[k]``'s). dts: [N] (dts[i] the step from frame i to
     i + 1, clamped past its end); ``steps`` rows, default N - 1. Returns mean [steps, 9], cov [steps, 9, 9];
     row j is frame k + 1 + j.
     """
     n = dts.shape[0]
     steps = n - 1 if steps is None else steps
+    lead = _lead(config)
     step_dts = jnp.take(dts, jnp.clip(k + jnp.arange(steps), 0, n - 1))  # dt into frame k+1+j
-    run = nae.rollout_from(params.nae, forced, k, dts, steps)
+    run = nae.rollout_from(params.nae, forced, k, dts, steps + lead)  # row j: NAE's step from frame k + j
 
     def body(belief, inputs):
         dt, acc, hidden = inputs
@@ -135,5 +168,7 @@ def predict_from(params: NAEDFParams, config: FilterConfig, filtered: kalman.Gau
         return belief, belief
 
     start = jax.tree.map(lambda x: x[k], filtered)
-    _, beliefs = jax.lax.scan(body, start, (step_dts, run.state[:, 6:9], run.hidden))
+    if config.nae_start:
+        start = start._replace(mean=start.mean.at[:6].set(forced.start[k, :6]))
+    _, beliefs = jax.lax.scan(body, start, (step_dts, run.state[lead:, 6:9], run.hidden[lead:]))
     return beliefs

@@ -12,8 +12,8 @@ exactly what the offline predictors compute for the newest frame, incrementally:
 - the LSTM carry after the newest frame and NAE's one-step prediction from it (a one-row
   :class:`jaxnae.nae.Rollout`, as ``nae.teacher_forced`` makes it; ``measured_start`` and ``start_window``
   honoured, the latter with the window's NAE accelerations, one per frame);
-- for NAE-DF, the filter belief after fusing the newest frame's measured position and the previous step's
-  NAE acceleration, as :func:`jaxnae.nae_df.filter_observed` does (true Δt between frames).
+- for NAE-DF, the filter belief after fusing the newest frame's measured position and NAE's acceleration for
+  it, as :func:`jaxnae.nae_df.filter_observed` does (true Δt between frames).
 
 The look-ahead is :func:`jaxnae.nae.rollout_from` (NAE) or :func:`jaxnae.nae_df.predict_from` (NAE-DF) from
 that state; it is computed from, and never written back to, the carried state. So after frames 0..k of a
@@ -145,7 +145,7 @@ def init(params, config: OnlineConfig | predictors.ModelConfig = OnlineConfig(),
         t=jnp.zeros(w, dtype), position=jnp.zeros((w, 3), dtype), weight=jnp.zeros(w, dtype),
         acceleration=jnp.zeros((w, 3), dtype),
         frames=jnp.zeros((), jnp.int32), rejects=jnp.zeros((), jnp.int32), causal=zero9,
-        forced=nae.Rollout(zero9, jnp.zeros(width, dtype), lstm.zero_carry(inner.lstm)),
+        forced=nae.Rollout(zero9, jnp.zeros(width, dtype), lstm.zero_carry(inner.lstm), zero9),
         belief=nae_df.initial_belief(config.model.filter, zero9) if is_df else None)
     if batch is not None:
         state = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), state)
@@ -163,12 +163,6 @@ def _fuse(params, state: OnlineState, t, position) -> OnlineState:
     first = state.frames == 0
     # empty slots (weight 0) hold the newest frame, so that no stale value can overflow the fit
     t_win, p_win, w_win, causal = states.push_window(state.t, state.position, state.weight, t, position)
-    belief = None
-    if state.belief is not None:  # NAE-DF: fuse position and the previous step's NAE acceleration
-        dt = jnp.where(first, cfg.dt, t - state.t[-1])
-        fused = nae_df._filter_step(params, mcfg.filter, state.belief, dt, state.forced.state[6:9],
-                                    state.forced.hidden, position)
-        belief = _where(first, nae_df.initial_belief(mcfg.filter, causal), fused)
     start = causal.at[:3].set(position) if mcfg.measured_start else causal
     a_win = state.acceleration  # kept (and used) only with the known-acceleration start
     if mcfg.start_window > 0:
@@ -180,9 +174,20 @@ def _fuse(params, state: OnlineState, t, position) -> OnlineState:
         p, v = states.known_acceleration_fit(t_win[-n:], p_win[-n:], w_win[-n:], a_win[-n:])
         start = jnp.where(jnp.sum(w_win[-n:]) >= states.MIN_FIT_FRAMES, jnp.concatenate([p, v, causal[6:9]]), causal)
     carry, hidden, next_state = nae._step(inner, state.forced.carry, nae.encode(inner, causal), start, cfg.dt)
+    belief = None
+    if state.belief is not None:  # NAE-DF: fuse the position and NAE's acceleration for this frame
+        fcfg = mcfg.filter
+        dt = jnp.where(first, cfg.dt, t - state.t[-1])
+        acc, acc_hidden = ((next_state[6:9], hidden) if fcfg.aligned_acceleration
+                           else (state.forced.state[6:9], state.forced.hidden))
+        fused = nae_df._filter_step(params, fcfg, state.belief, dt, acc, acc_hidden, position)
+        belief0 = nae_df.initial_belief(fcfg, causal)
+        if fcfg.aligned_acceleration:
+            belief0 = nae_df._fuse_acceleration(params, fcfg, belief0, acc, acc_hidden)
+        belief = _where(first, belief0, fused)
     frames = jnp.minimum(state.frames, jnp.iinfo(jnp.int32).max - 1) + 1
     return state._replace(t=t_win, position=p_win, weight=w_win, acceleration=a_win, frames=frames, causal=causal,
-                          forced=nae.Rollout(next_state, hidden, carry), belief=belief)
+                          forced=nae.Rollout(next_state, hidden, carry, start), belief=belief)
 
 
 def predict(params, state: OnlineState, flags=None) -> Output:

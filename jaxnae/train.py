@@ -69,6 +69,8 @@ class Config(NamedTuple):
     measured_start: bool = False  # physics steps start from the measured position, not the fitted one
     start_window: int = 8  # > 0: physics steps start from p, v fitted to this many frames with NAE's accelerations
     learn_q: bool = True
+    aligned_acceleration: bool = True  # NAE-DF fuses NAE's estimate for the step t → t+1 at frame t (nae_df doc)
+    nae_start: bool = True  # NAE-DF predicts from NAE's (p, v) with the filter's covariance (nae_df doc)
     seed: int = 0
     split_seed: int = 0
     val_fraction: float = 0.1
@@ -101,7 +103,9 @@ def model_config(config: Config) -> predictors.ModelConfig:
     return predictors.ModelConfig(model=config.model, width=config.width, layers=config.layers,
                                   causal_window=config.causal_window, measured_start=config.measured_start,
                                   start_window=config.start_window,
-                                  filter=nae_df.FilterConfig(position_std=config.position_std, learn_q=config.learn_q))
+                                  filter=nae_df.FilterConfig(position_std=config.position_std, learn_q=config.learn_q,
+                                                             aligned_acceleration=config.aligned_acceleration,
+                                                             nae_start=config.nae_start))
 
 
 def filter_init(config: Config) -> dict:
@@ -277,6 +281,9 @@ def _model_config_dict(mconf: predictors.ModelConfig) -> dict:
 def model_config_from_dict(d: dict) -> predictors.ModelConfig:
     f = dict(d["filter"])
     f["init_std"] = tuple(f["init_std"])
+    # files written before these options existed ran without them
+    f.setdefault("aligned_acceleration", False)
+    f.setdefault("nae_start", False)
     return predictors.ModelConfig(**{**d, "filter": nae_df.FilterConfig(**f)})
 
 

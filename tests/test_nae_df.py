@@ -1,6 +1,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from conftest import parabola
 from jax.test_util import check_grads
 
@@ -23,6 +24,12 @@ def _throw(n=40, seed=0):
     return jnp.asarray(t), jnp.asarray(p), jnp.ones(n)
 
 
+def _numpy_update(x, P, C, z, R):
+    S = C @ P @ C.T + R
+    K = P @ C.T @ np.linalg.inv(S)
+    return x + K @ (z - C @ x), P - K @ C @ P
+
+
 def _numpy_kf(x0, P0, dts, zs, Rs, positions, observed, Q, pos_std):
     """Textbook float64 Kalman filter (standard covariance form), sequential position then acceleration."""
     x, P = np.array(x0, float), np.array(P0, float)
@@ -35,19 +42,19 @@ def _numpy_kf(x0, P0, dts, zs, Rs, positions, observed, Q, pos_std):
             A[3 + i, 6 + i] = dt
         x, P = A @ x, A @ P @ A.T + Q
         for C, zz, RR, use in ((np.eye(9)[6:], z, R, True), (np.eye(9)[:3], pos, pos_std**2 * np.eye(3), obs)):
-            if not use:
-                continue
-            S = C @ P @ C.T + RR
-            K = P @ C.T @ np.linalg.inv(S)
-            x = x + K @ (zz - C @ x)
-            P = P - K @ C @ P
+            if use:
+                x, P = _numpy_update(x, P, C, zz, RR)
         out.append((x.copy(), P.copy()))
     return out
 
 
-def test_filter_and_prediction_match_a_numpy_kalman_filter(x64):
+@pytest.mark.parametrize("aligned", [True, False])
+def test_filter_and_prediction_match_a_numpy_kalman_filter(x64, aligned):
+    """Frame i fuses NAE's output of step i (aligned: its estimate for the step i -> i+1) or of step i - 1;
+    predictions start from the filtered belief, with (aligned, here) NAE's start (p, v) as its mean's."""
     params = _model(0)
-    config = nae_df.FilterConfig()
+    config = nae_df.FilterConfig(aligned_acceleration=aligned, nae_start=aligned)
+    lead = int(aligned)
     t, pos, mask = _throw()
     inputs = states.causal_states(t, pos, mask)
     dts = predictors.time_steps(t)
@@ -56,8 +63,11 @@ def test_filter_and_prediction_match_a_numpy_kalman_filter(x64):
     Q = np.diag(np.exp(np.asarray(params.log_q)))
     acc = np.asarray(forced.state[:, 6:9])
     Rs = np.stack([np.asarray(nae_df.measurement_noise(params, config, h)) for h in forced.hidden])
-    P0 = np.diag(np.repeat(np.array(config.init_std) ** 2, 3))
-    ref = _numpy_kf(np.asarray(inputs[0]), P0, np.asarray(dts[:-1]), acc[:-1], Rs[:-1], np.asarray(pos[1:]),
+    x0, P0 = np.asarray(inputs[0]), np.diag(np.repeat(np.array(config.init_std) ** 2, 3))
+    if aligned:  # frame 0 fuses its own step's acceleration too
+        x0, P0 = _numpy_update(x0, P0, np.eye(9)[6:], acc[0], Rs[0])
+    np.testing.assert_allclose(filtered.mean[0], x0, rtol=1e-7, atol=1e-9)
+    ref = _numpy_kf(x0, P0, np.asarray(dts[:-1]), acc[lead:39 + lead], Rs[lead:39 + lead], np.asarray(pos[1:]),
                     [True] * 39, Q, config.position_std)
     for i, (x, P) in enumerate(ref, start=1):
         np.testing.assert_allclose(filtered.mean[i], x, rtol=1e-7, atol=1e-9)
@@ -68,18 +78,49 @@ def test_filter_and_prediction_match_a_numpy_kalman_filter(x64):
     run = nae.rollout_from(params.nae, forced, k, dts)
     hidden = np.asarray(run.hidden)
     Rp = np.stack([np.asarray(nae_df.measurement_noise(params, config, h)) for h in hidden])
-    steps = 39 - k
-    ref = _numpy_kf(np.asarray(filtered.mean[k]), np.asarray(filtered.cov[k]), np.asarray(dts[k:k + steps]),
-                    np.asarray(run.state[:steps, 6:9]), Rp[:steps], np.zeros((steps, 3)), [False] * steps, Q,
-                    config.position_std)
+    steps = 39 - k - lead
+    zs = np.asarray(run.state[lead:steps + lead, 6:9])
+    x_k = np.asarray(filtered.mean[k]).copy()
+    if aligned:
+        x_k[:6] = np.asarray(inputs[k, :6])  # teacher_forced without positions starts from the causal state
+    ref = _numpy_kf(x_k, np.asarray(filtered.cov[k]), np.asarray(dts[k:k + steps]),
+                    zs, Rp[lead:steps + lead], np.zeros((steps, 3)), [False] * steps, Q, config.position_std)
     for j, (x, P) in enumerate(ref):
         np.testing.assert_allclose(predicted.mean[j], x, rtol=1e-7, atol=1e-9)
         np.testing.assert_allclose(predicted.cov[j], P, rtol=1e-6, atol=1e-12)
-    # the reference is sensitive: dropping Q changes the answer
-    wrong = _numpy_kf(np.asarray(filtered.mean[k]), np.asarray(filtered.cov[k]), np.asarray(dts[k:k + steps]),
-                      np.asarray(run.state[:steps, 6:9]), Rp[:steps], np.zeros((steps, 3)), [False] * steps,
-                      0 * Q, config.position_std)
+    # the reference is sensitive: dropping Q, or pairing the other way, changes the answer
+    wrong = _numpy_kf(x_k, np.asarray(filtered.cov[k]), np.asarray(dts[k:k + steps]),
+                      zs, Rp[lead:steps + lead], np.zeros((steps, 3)), [False] * steps, 0 * Q, config.position_std)
     assert not np.allclose(predicted.cov[steps - 1], wrong[-1][1], rtol=1e-3)
+    other = 1 - lead
+    wrong = _numpy_kf(x_k, np.asarray(filtered.cov[k]), np.asarray(dts[k:k + steps]),
+                      np.asarray(run.state[other:steps + other, 6:9]), Rp[other:steps + other], np.zeros((steps, 3)),
+                      [False] * steps, Q, config.position_std)
+    assert not np.allclose(predicted.mean[steps - 1], wrong[-1][0], rtol=1e-6, atol=1e-7)
+
+
+@pytest.mark.parametrize("aligned,nae_start,start_window", [(True, True, 8), (True, True, 0), (False, True, 8),
+                                                             (True, False, 8)])
+def test_filter_that_trusts_nae_predicts_what_nae_predicts(x64, aligned, nae_start, start_window):
+    """With R_t -> 0, the aligned NAE-DF started from NAE's (p, v) predicts NAE's goal, every k, both starts;
+    pairing each frame with the previous step's estimate (every acceleration one step late), or starting from
+    the filter's own (p, v), does not."""
+    params = _model(3)
+    head = nae.Dense(0 * params.noise_head.weight, jnp.zeros(6).at[jnp.array([0, 2, 5])].set(jnp.log(jnp.expm1(1e-5))))
+    params = params._replace(noise_head=head)
+    filt = nae_df.FilterConfig(min_accel_std=1e-6, aligned_acceleration=aligned, nae_start=nae_start)
+    config = predictors.ModelConfig(width=8, layers=1, start_window=start_window, filter=filt)
+    t, pos, mask = _throw(seed=7)
+    length = jnp.asarray(len(t))
+    df = predictors.nae_df_goal_predictions(params, config, t, pos, mask, length)
+    ref = predictors.nae_goal_predictions(params.nae, config._replace(model="nae"), t, pos, mask, length)
+    valid = np.isfinite(np.asarray(ref[:, 0]))
+    assert valid.sum() > 20 and np.array_equal(valid, np.isfinite(np.asarray(df[:, 0])))
+    err = np.abs(np.asarray(df) - np.asarray(ref))[valid].max()
+    if aligned and nae_start:
+        assert err < 1e-6
+    else:
+        assert err > 1e-4
 
 
 def test_noise_is_positive_definite_and_covariances_symmetric(x64):

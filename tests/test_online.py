@@ -8,16 +8,18 @@ from conftest import parabola
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from jaxnae import intercept, nae, online, predictors, train
+from jaxnae import intercept, nae, nae_df, online, predictors, train
 
 CHECKPOINT = os.path.join(os.path.dirname(__file__), "..", "checkpoints", "nae_df", "Banana.npz")
 DT = 1 / 120
 
 
-def _small_model(kind: str, seed: int = 0, measured_start: bool = False, dtype=jnp.float64, start_window: int = 0):
+def _small_model(kind: str, seed: int = 0, measured_start: bool = False, dtype=jnp.float64, start_window: int = 0,
+                 aligned: bool = True):
     """A random NAE / NAE-DF (width 16, 2 layers) with a realistic normaliser, in ``dtype``."""
     config = predictors.ModelConfig(model=kind, width=16, layers=2, measured_start=measured_start,
-                                    start_window=start_window)
+                                    start_window=start_window,
+                                    filter=nae_df.FilterConfig(aligned_acceleration=aligned))
     norm = nae.Normalizer(jnp.array([0, 1.2, -1, 0, 0, 3, 0, -9, 0.0]), jnp.array([0.5, 0.3, 1, 1, 2, 2, 3, 3, 3.0]))
     params = predictors.init_params(config, jax.random.PRNGKey(seed), norm)
     return jax.tree.map(lambda x: jnp.asarray(x, dtype), params), config
@@ -44,15 +46,17 @@ def _offline(params, config, t, p, horizon):
     return jax.jit(jax.vmap(at))(jnp.arange(n))
 
 
-@pytest.mark.parametrize("kind,measured_start,start_window",
-                         [("nae", False, 0), ("nae", True, 0), ("nae", False, 8), ("nae_df", True, 0)])
-def test_stream_equals_offline_predictor_float64(kind, measured_start, start_window):
+@pytest.mark.parametrize("kind,measured_start,start_window,aligned",
+                         [("nae", False, 0, True), ("nae", True, 0, True), ("nae", False, 8, True),
+                          ("nae_df", True, 0, True), ("nae_df", False, 8, True), ("nae_df", False, 0, False)])
+def test_stream_equals_offline_predictor_float64(kind, measured_start, start_window, aligned):
     """The central test: online after frames 0..k == the offline predictor on frames 0..k, every k.
 
-    (nae_df with measured_start=False, the shipped setting, is compared in float32 below.)
+    (``aligned``: NAE-DF's ``FilterConfig.aligned_acceleration``; the shipped NAE-DF is compared in float32 below.)
     """
     with jax.enable_x64(True):
-        params, config = _small_model(kind, measured_start=measured_start, start_window=start_window)
+        params, config = _small_model(kind, measured_start=measured_start, start_window=start_window,
+                                      aligned=aligned)
         t, p = _throw()
         t, p = jnp.asarray(t), jnp.asarray(p)
         horizon = 20

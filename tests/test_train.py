@@ -150,3 +150,20 @@ def test_conflicting_model_flags_are_refused_before_training(tmp_path, capsys, f
     assert code == 2
     assert message in capsys.readouterr().err
     assert not os.path.exists(tmp_path / "run")
+
+
+def test_filter_options_default_on_for_new_runs_and_off_for_older_files():
+    """NAE-DF's ``aligned_acceleration`` and ``nae_start`` are on for new runs (and can be turned off), and a
+    model config written before they existed (the shipped files of 2026-12-13..16) loads with both off."""
+    new = train.model_config(train.Config(model="nae_df"))
+    assert new.filter.aligned_acceleration and new.filter.nae_start
+    off = train.model_config(train.Config(model="nae_df", aligned_acceleration=False, nae_start=False))
+    assert not off.filter.aligned_acceleration and not off.filter.nae_start
+    saved = train._model_config_dict(new)
+    assert train.model_config_from_dict(saved) == new  # round trip
+    for name in ("aligned_acceleration", "nae_start"):
+        del saved["filter"][name]
+    old = train.model_config_from_dict(saved)
+    assert not old.filter.aligned_acceleration and not old.filter.nae_start
+    args = train._parser().parse_args(["--no-aligned-acceleration", "--no-nae-start"])
+    assert args.aligned_acceleration is False and args.nae_start is False
