@@ -182,6 +182,23 @@ def clip_by_global_norm(max_norm: float) -> GradientTransformation:
     return GradientTransformation(init, update)
 
 
+def scale_by_tree(factors_of: Callable[[Updates], Any]) -> GradientTransformation:
+    """Multiply every leaf of the updates by the matching scalar of ``factors_of(updates)``, a pytree of the
+    same structure (e.g. a larger step for a few parameters: after :func:`adamw` it scales their learning rate
+    and weight decay alike). Stateless."""
+
+    def init(params):
+        del params
+        return EmptyState()
+
+    def update(grads, state, params=None):
+        del params
+        scaled = jax.tree_util.tree_map(lambda g, f: (g * f).astype(g.dtype), grads, factors_of(grads))
+        return scaled, state
+
+    return GradientTransformation(init, update)
+
+
 def chain(*transforms: GradientTransformation) -> GradientTransformation:
     """Apply ``transforms`` left to right, each to the previous one's output.
     The state is the tuple of the component states."""

@@ -18,6 +18,7 @@ import math
 import os
 import sys
 import time
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -40,6 +41,7 @@ class Config(NamedTuple):
     epochs: int = 300
     batch_size: int = 32
     lr: float = 1e-3
+    filter_lr_scale: float = 100.0  # NAE-DF: the noise head's and Q's learning rate is lr × this (see make_optimizer)
     end_lr_ratio: float = 0.05
     warmup_epochs: int = 5
     weight_decay: float = 1e-4
@@ -176,12 +178,26 @@ def steps_per_epoch(config: Config, n: int) -> int:
 
 
 def make_optimizer(config: Config, n_train: int) -> optim.GradientTransformation:
+    """Global-norm clipping, AdamW on the warm-up + cosine schedule; for NAE-DF the filter's noise parameters
+    take ``filter_lr_scale`` times the step. Adam moves a parameter by about the learning rate per step, so at a
+    fine-tuning rate of 1e-4 a few hundred steps move log Q and the noise head's bias (log-scale quantities of
+    order 1) by a few hundredths: without the factor the "learned" noise stays at its initial value (it did in
+    every NAE-DF file shipped before 2026-12-16, session 7)."""
     steps = steps_per_epoch(config, n_train)
     warmup = config.warmup_epochs * steps
     schedule = optim.warmup_cosine_schedule(config.lr, warmup, max(1, config.epochs * steps - warmup),
                                             end_value=config.lr * config.end_lr_ratio)
-    return optim.chain(optim.clip_by_global_norm(config.clip_norm),
-                       optim.adamw(schedule, weight_decay=config.weight_decay))
+    parts = [optim.clip_by_global_norm(config.clip_norm), optim.adamw(schedule, weight_decay=config.weight_decay)]
+    if config.model == "nae_df" and config.filter_lr_scale != 1.0:
+        parts.append(optim.scale_by_tree(partial(_filter_factors, config.filter_lr_scale)))
+    return optim.chain(*parts)
+
+
+def _filter_factors(scale: float, tree):
+    """Per-leaf learning-rate factors of NAE-DF's trainable parameters: ``scale`` for the filter's noise (head
+    and Q), 1 for the NAE."""
+    return tree._replace(nae=jax.tree.map(lambda _: 1.0, tree.nae),
+                         noise_head=jax.tree.map(lambda _: scale, tree.noise_head), log_q=scale)
 
 
 def make_train(config: Config, train: TrainData, mesh: jax.sharding.Mesh | None = None):

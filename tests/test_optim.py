@@ -57,8 +57,8 @@ def grad_sequence(rng, n=N_STEPS):
 
 
 def ref_run(params, grads, lr, b1=0.9, b2=0.999, eps=1e-8, wd=0.0, clip=None,
-            bias_correction=True, coupled_l2=False):
-    """Run T steps on flat leaf lists; lr(t) for the t-th update, t = 0..T-1."""
+            bias_correction=True, coupled_l2=False, lr_factors=None):
+    """Run T steps on flat leaf lists; lr(t) for the t-th update, t = 0..T-1, times lr_factors[i] for leaf i."""
     p = [x.copy() for x in leaves(params)]
     gs = leaves(grads)
     m = [np.zeros_like(x) for x in p]
@@ -84,7 +84,7 @@ def ref_run(params, grads, lr, b1=0.9, b2=0.999, eps=1e-8, wd=0.0, clip=None,
             step = mhat / (np.sqrt(vhat) + eps)
             if not coupled_l2:
                 step = step + wd * p[i]
-            p[i] = p[i] - a * step
+            p[i] = p[i] - a * (1.0 if lr_factors is None else lr_factors[i]) * step
     return p
 
 
@@ -184,6 +184,20 @@ def test_clip_adamw_chain_with_schedule_matches_reference():
     assert isinstance(state, tuple) and len(state) == 2
     unclipped = ref_run(params, grads, lr, b1=0.85, wd=1e-2)
     assert not leaves_close(leaves(p), unclipped)
+
+
+def test_scale_by_tree_gives_per_leaf_learning_rates():
+    """chain(clip, adamw, scale_by_tree) == AdamW with each leaf's rate (decay included) times its factor."""
+    rng = np.random.default_rng(8)
+    params, grads = random_tree(rng), grad_sequence(rng)
+    factors = lambda t: {"enc": Layer(w=10.0, b=1.0), "dec": (1.0, Layer(w=1.0, b=0.5)), "scale": 100.0}
+    opt = optim.chain(optim.clip_by_global_norm(1.0), optim.adamw(1e-3, weight_decay=0.1),
+                      optim.scale_by_tree(factors))
+    p, _ = run_scan(opt, to_jax(params), to_jax(grads))
+    flat = jax.tree_util.tree_leaves(factors(None))
+    want = ref_run(params, grads, lambda t: 1e-3, wd=0.1, clip=1.0, lr_factors=flat)
+    assert_leaves_close(leaves(p), want)
+    assert not leaves_close(leaves(p), ref_run(params, grads, lambda t: 1e-3, wd=0.1, clip=1.0))
 
 
 def test_jit_matches_eager_and_python_loop_matches_scan():

@@ -167,3 +167,22 @@ def test_filter_options_default_on_for_new_runs_and_off_for_older_files():
     assert not old.filter.aligned_acceleration and not old.filter.nae_start
     args = train._parser().parse_args(["--no-aligned-acceleration", "--no-nae-start"])
     assert args.aligned_acceleration is False and args.nae_start is False
+
+
+@pytest.mark.parametrize("scale", [100.0, 1.0])
+def test_filter_noise_takes_its_own_learning_rate(scale):
+    """The first AdamW step moves every parameter by lr (unit gradients, bias-corrected): NAE-DF's noise head
+    and log Q by lr × filter_lr_scale, the NAE by lr."""
+    from jaxnae import nae, predictors
+
+    config = train.Config(model="nae_df", width=8, layers=1, lr=1e-4, warmup_epochs=0, weight_decay=0.0,
+                          clip_norm=1e9, filter_lr_scale=scale)
+    params = predictors.init_params(train.model_config(config), jax.random.PRNGKey(0),
+                                    nae.Normalizer(jax.numpy.zeros(9), jax.numpy.ones(9)))
+    trainable, _ = train._split_norm(params)
+    opt = train.make_optimizer(config, n_train=64)
+    grads = jax.tree.map(jax.numpy.ones_like, trainable)
+    updates, _ = opt.update(grads, opt.init(trainable), trainable)
+    np.testing.assert_allclose(updates.log_q, -1e-4 * scale, rtol=1e-4)
+    np.testing.assert_allclose(updates.noise_head.weight, -1e-4 * scale, rtol=1e-4)
+    np.testing.assert_allclose(updates.nae.encoder.weight, -1e-4, rtol=1e-4)
