@@ -199,6 +199,43 @@ def scale_by_tree(factors_of: Callable[[Updates], Any]) -> GradientTransformatio
     return GradientTransformation(init, update)
 
 
+class AverageState(NamedTuple):
+    """State of :func:`track_average`: ``average``, a pytree like params, their exponential moving average."""
+
+    average: Any
+
+
+def track_average(decay: float) -> GradientTransformation:
+    """Keep an exponential moving average of the parameters (Polyak-Ruppert averaging) without changing the
+    updates: after each step ``average = decay * average + (1 - decay) * (params + updates)``, starting from the
+    parameters given to ``init``. Put it last in a :func:`chain`, so that ``updates`` are the final ones; read
+    the average with :func:`average_of`. ``decay`` in [0, 1); the average spans about 1 / (1 - decay) steps."""
+    if not 0.0 <= decay < 1.0:
+        raise ValueError(f"track_average: decay = {decay} must be in [0, 1)")
+
+    def init(params):
+        return AverageState(jax.tree_util.tree_map(jnp.asarray, params))
+
+    def update(updates, state, params):
+        average = jax.tree_util.tree_map(
+            lambda a, p, u: (decay * a + (1.0 - decay) * (p + u)).astype(a.dtype), state.average, params, updates)
+        return updates, AverageState(average)
+
+    return GradientTransformation(init, update)
+
+
+def average_of(state: State):
+    """The parameter average kept by the :func:`track_average` in an optimiser state (a :func:`chain`'s tuple
+    or the transformation's own state); a ``ValueError`` if there is none."""
+    if isinstance(state, AverageState):
+        return state.average
+    if isinstance(state, tuple) and not hasattr(state, "_fields"):
+        for s in state:
+            if isinstance(s, AverageState):
+                return s.average
+    raise ValueError("optimiser state keeps no parameter average (no track_average in the chain)")
+
+
 def chain(*transforms: GradientTransformation) -> GradientTransformation:
     """Apply ``transforms`` left to right, each to the previous one's output.
     The state is the tuple of the component states."""

@@ -46,6 +46,7 @@ class Config(NamedTuple):
     warmup_epochs: int = 5
     weight_decay: float = 1e-4
     clip_norm: float = 1.0
+    ema_epochs: float = 0.0  # > 0: validate and keep as best the parameters' moving average over about this many epochs
     width: int = 128
     layers: int = 2
     splits: int = 4  # free-running starts per throw and step (L2, L4)
@@ -190,7 +191,18 @@ def make_optimizer(config: Config, n_train: int) -> optim.GradientTransformation
     parts = [optim.clip_by_global_norm(config.clip_norm), optim.adamw(schedule, weight_decay=config.weight_decay)]
     if config.model == "nae_df" and config.filter_lr_scale != 1.0:
         parts.append(optim.scale_by_tree(partial(_filter_factors, config.filter_lr_scale)))
+    if config.ema_epochs > 0:
+        parts.append(optim.track_average(1.0 - 1.0 / max(1.0, config.ema_epochs * steps)))
     return optim.chain(*parts)
+
+
+def evaluated_params(config: Config, state: TrainState):
+    """The parameters a run validates and keeps as best: the moving average with ``ema_epochs`` > 0 (the
+    validation Leading Time of single iterates swings by as much as the differences between models, see
+    README), else the current ones."""
+    if config.ema_epochs <= 0:
+        return state.params
+    return _join_norm(optim.average_of(state.opt_state), _split_norm(state.params)[1])
 
 
 def _filter_factors(scale: float, tree):
@@ -239,9 +251,11 @@ def make_train(config: Config, train: TrainData, mesh: jax.sharding.Mesh | None 
         loss, terms = jax.vmap(throw_loss, in_axes=(None, None, 0, 0))(params, train, idx, keys)
         return jnp.mean(loss), jax.tree.map(jnp.mean, terms)
 
-    def init(key) -> TrainState:
-        k_norm, k_params = jax.random.split(jax.random.fold_in(key, 2**31 - 1))
-        params = predictors.init_params(mconf, k_params, normalizer_of(train, aconf, k_norm), **filter_init(config))
+    def init(key, params=None) -> TrainState:
+        """The state at epoch 0: fresh parameters, or ``params`` (a warm start) with the optimiser started there."""
+        if params is None:
+            k_norm, k_params = jax.random.split(jax.random.fold_in(key, 2**31 - 1))
+            params = predictors.init_params(mconf, k_params, normalizer_of(train, aconf, k_norm), **filter_init(config))
         trainable, _ = _split_norm(params)
         return sharding.replicate(TrainState(params, opt.init(trainable), jnp.zeros((), jnp.int32), key), mesh)
 
@@ -397,7 +411,7 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
         best = meta.get("best", best)
         print(f"resumed from {last_path} at epoch {int(state.epoch)}", file=sys.stderr)
     elif config.init_from:
-        state = state._replace(params=_warm_start(state.params, config.init_from))
+        state = init(jax.random.PRNGKey(config.seed), _warm_start(state.params, config.init_from))
     with open(os.path.join(config.out, "config.json"), "w") as f:
         json.dump(config._asdict(), f, indent=1)
     log_path = os.path.join(config.out, "metrics.jsonl")
@@ -405,6 +419,25 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
         os.remove(log_path)
     bar = tqdm(total=config.epochs, initial=int(state.epoch), disable=not progress, desc=f"{config.model} {config.object}")
     row = {}
+
+    def validate(state: TrainState, row: dict, best: dict) -> dict:
+        """Add the validation Leading Times of ``state`` to ``row``; returns the best so far (best.npz written)."""
+        params = sharding.to_host(evaluated_params(config, state))
+        row.update(validation_leading_time(params, mconf, val_ds.trajectories))
+        if row["val_leading_time_s"] <= best["val_leading_time_s"]:
+            return best
+        best = {"val_leading_time_s": row["val_leading_time_s"],
+                "val_leading_time_stay_s": row["val_leading_time_stay_s"], "epoch": row["epoch"]}
+        checkpoint.save(best_path, {"params": params},
+                        _meta(config, row["epoch"], {"kind": "params", "validation": best, "n_train": n_train,
+                                                     "train_names": list(train_ds.names)}))
+        return best
+
+    if config.init_from and int(state.epoch) == 0:  # where a fine-tune starts: the first point of its curve
+        row = {"epoch": 0}
+        best = validate(state, row, best)
+        with open(log_path, "a") as f:
+            f.write(json.dumps(row) + "\n")
     began = time.perf_counter()
     while int(state.epoch) < config.epochs:
         if time_limit_s > 0 and time.perf_counter() - began > time_limit_s:
@@ -421,13 +454,7 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
         state = new_state
         row = {"epoch": epoch, **out, "epoch_time_s": time.perf_counter() - start}
         if epoch % config.eval_every == 0 or epoch == config.epochs:
-            row.update(validation_leading_time(sharding.to_host(state.params), mconf, val_ds.trajectories))
-            if row["val_leading_time_s"] > best["val_leading_time_s"]:
-                best = {"val_leading_time_s": row["val_leading_time_s"],
-                        "val_leading_time_stay_s": row["val_leading_time_stay_s"], "epoch": epoch}
-                checkpoint.save(best_path, {"params": sharding.to_host(state.params)},
-                                _meta(config, epoch, {"kind": "params", "validation": best, "n_train": n_train,
-                                                      "train_names": list(train_ds.names)}))
+            best = validate(state, row, best)
         checkpoint.save(last_path, sharding.to_host(state._asdict()),
                         _meta(config, epoch, {"kind": "train_state", "best": best, "n_train": n_train}))
         with open(log_path, "a") as f:

@@ -98,7 +98,7 @@ def ref_schedule(s, peak, W, D, end, init):
 
 
 def run_scan(opt, params, grads):
-    """All N_STEPS updates inside one jitted lax.scan."""
+    """All updates of ``grads`` (stacked on a leading axis) inside one jitted lax.scan: (params, state)."""
 
     @jax.jit
     def go(params, grads):
@@ -198,6 +198,37 @@ def test_scale_by_tree_gives_per_leaf_learning_rates():
     want = ref_run(params, grads, lambda t: 1e-3, wd=0.1, clip=1.0, lr_factors=flat)
     assert_leaves_close(leaves(p), want)
     assert not leaves_close(leaves(p), ref_run(params, grads, lambda t: 1e-3, wd=0.1, clip=1.0))
+
+
+def ref_average(params, grads, lr, decay, **kw):
+    """The EMA of the parameter sequence of :func:`ref_run`, started at the initial parameters."""
+    avg = [x.copy() for x in leaves(params)]
+    T = leaves(grads)[0].shape[0]
+    for t in range(1, T + 1):
+        head = jax.tree_util.tree_map(lambda g: g[:t], grads)
+        p = ref_run(params, head, lr, **kw)
+        avg = [decay * a + (1 - decay) * x for a, x in zip(avg, p)]
+    return avg
+
+
+def test_track_average_is_the_ema_of_the_iterates_and_leaves_the_updates_alone():
+    rng = np.random.default_rng(11)
+    params, grads = random_tree(rng), grad_sequence(rng, n=40)
+    base = [optim.clip_by_global_norm(1.0), optim.adamw(1e-2, weight_decay=0.1)]
+    opt = optim.chain(*base, optim.track_average(0.9))
+    p, state = run_scan(opt, to_jax(params), to_jax(grads))
+    plain, _ = run_scan(optim.chain(*base), to_jax(params), to_jax(grads))
+    for a, b in zip(leaves(p), leaves(plain)):
+        assert np.array_equal(a, b)  # the updates pass unchanged
+    want = ref_average(params, grads, lambda t: 1e-2, 0.9, wd=0.1, clip=1.0)
+    assert_leaves_close(leaves(optim.average_of(state)), want)
+    assert not leaves_close(leaves(optim.average_of(state)), leaves(p))  # an average, not the last iterate
+    assert not leaves_close(leaves(optim.average_of(state)),
+                            ref_average(params, grads, lambda t: 1e-2, 0.8, wd=0.1, clip=1.0))
+    with pytest.raises(ValueError, match="no parameter average"):
+        optim.average_of(optim.chain(*base).init(to_jax(params)))
+    with pytest.raises(ValueError, match="decay"):
+        optim.track_average(1.0)
 
 
 def test_jit_matches_eager_and_python_loop_matches_scan():

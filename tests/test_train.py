@@ -9,7 +9,7 @@ import jax
 import numpy as np
 import pytest
 
-from jaxnae import checkpoint, train
+from jaxnae import checkpoint, data, train
 
 TINY = ["--width", "16", "--layers", "1", "--splits", "1", "--batch-size", "4", "--eval-every", "1000"]
 
@@ -125,15 +125,15 @@ def test_normalizer_pools_the_augmented_copies_of_real_frames_only():
     inputs = rng.normal(size=(n, t, 9)).astype(np.float32) * [1, 2, 3, 0.5, 1, 4, 2, 1, 9]
     inputs[mask == 0] = 1e3  # padding: must be ignored
     position = rng.normal(size=(n, t, 3)).astype(np.float32)
-    data = train.TrainData(*(jax.numpy.asarray(x) for x in (inputs, inputs, position, np.full((n, t), 1 / 120.0),
+    prepared = train.TrainData(*(jax.numpy.asarray(x) for x in (inputs, inputs, position, np.full((n, t), 1 / 120.0),
                                                             mask, length)))
     aug, key, draws = augment.AugmentConfig(), jax.random.PRNGKey(3), 6
-    got = train.normalizer_of(data, aug, key, draws)
-    pivot = train.pivot_of(data)
+    got = train.normalizer_of(prepared, aug, key, draws)
+    pivot = train.pivot_of(prepared)
     full = []
     for k in jax.random.split(key, draws):
         rot, shift = augment.sample(k, aug)
-        full.append(np.asarray(augment.transform_states(data.inputs, rot, pivot, shift), np.float64))
+        full.append(np.asarray(augment.transform_states(prepared.inputs, rot, pivot, shift), np.float64))
     stacked = np.concatenate([c[mask > 0] for c in full])  # [draws * real frames, 9]
     np.testing.assert_allclose(got.mean, stacked.mean(0), rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(got.std, np.maximum(stacked.std(0), 1e-3), rtol=1e-5)
@@ -186,3 +186,48 @@ def test_filter_noise_takes_its_own_learning_rate(scale):
     np.testing.assert_allclose(updates.log_q, -1e-4 * scale, rtol=1e-4)
     np.testing.assert_allclose(updates.noise_head.weight, -1e-4 * scale, rtol=1e-4)
     np.testing.assert_allclose(updates.nae.encoder.weight, -1e-4, rtol=1e-4)
+
+
+def test_fine_tune_logs_its_start_and_keeps_the_parameter_average(synthetic_root, tmp_path, monkeypatch):
+    """A run with --init-from validates the warm-started parameters as epoch 0; with --ema-epochs the
+    parameters validated and written to best.npz are the moving average of the iterates (one step per epoch
+    here, so the average is a recurrence over the epochs, computed in numpy), not the last iterate."""
+    base = dict(data=synthetic_root, object="Banana", model="nae", width=16, layers=1, splits=1, lr=3e-3,
+                warmup_epochs=0)
+    source = train.Config(**base, out=str(tmp_path / "src"), epochs=2, batch_size=4, eval_every=1000)
+    train.run(source, progress=False)
+    src_params, mconf, _ = train.load_params(str(tmp_path / "src" / "best.npz"))
+
+    seen = []  # (epoch-0 or later) real validation figures; the returned first hit rises so every one is "best"
+    real = train.validation_leading_time
+
+    def rising(params, mconf, val):
+        seen.append((params, real(params, mconf, val)))
+        return {"val_leading_time_s": float(len(seen)), "val_leading_time_stay_s": 0.0}
+
+    monkeypatch.setattr(train, "validation_leading_time", rising)
+    tune = train.Config(**base, out=str(tmp_path / "tune"), epochs=3, batch_size=64, eval_every=1, ema_epochs=2.0,
+                        init_from=str(tmp_path / "src" / "best.npz"))
+    train.run(tune, progress=False)
+    rows = [json.loads(line) for line in open(tmp_path / "tune" / "metrics.jsonl")]
+    assert [r["epoch"] for r in rows] == [0, 1, 2, 3] and "loss" not in rows[0]
+    for a, b in zip(jax.tree.leaves(seen[0][0]), jax.tree.leaves(src_params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))  # epoch 0 is the source, unchanged
+    val = data.load_dataset(synthetic_root, ["Banana"], split="val")[0].trajectories
+    assert seen[0][1] == real(src_params, mconf, val)
+
+    # the iterates of the same run, one epoch (= one step: 11 throws, batch 11) at a time, without averaging
+    plain = tune._replace(ema_epochs=0.0, out=str(tmp_path / "plain"))
+    tr = train.prepare(train.load_training_data(plain)[0].trajectories)
+    init, epoch = train.make_train(plain, tr)
+    state = init(jax.random.PRNGKey(0), src_params)
+    average = [np.asarray(x, np.float64) for x in jax.tree.leaves(src_params)]
+    for _ in range(3):
+        state, _ = epoch(state)
+        average = [0.5 * a + 0.5 * np.asarray(x, np.float64) for a, x in zip(average, jax.tree.leaves(state.params))]
+    best, _, meta = train.load_params(str(tmp_path / "tune" / "best.npz"))
+    assert meta["epoch"] == 3
+    for got, want in zip(jax.tree.leaves(best), average, strict=True):
+        np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-6)
+    assert not all(np.allclose(np.asarray(g), np.asarray(x), atol=1e-6)
+                   for g, x in zip(jax.tree.leaves(best), jax.tree.leaves(state.params)))
