@@ -121,3 +121,44 @@ def test_start_state_rows_on_smooth_flights(synthetic_root, tmp_path):
     assert quad["velocity_rms_m_s"] < 0.01 and quad["position_rms_mm"] < 0.1
     assert quad["goal_error_cm_0.1"] < 0.2 and quad["goal_error_cm_0.3"] < 0.5
     assert "| Banana | known_acc_8 |" in (tmp_path / "start.md").read_text()
+
+
+def test_prediction_average_scores_each_method_and_their_mean(synthetic_root, tmp_path):
+    """Two predictors 2 cm off the goal on opposite sides, one of them crossing the 1 cm ball by chance at one
+    frame: their frame-by-frame mean is exact, so it stays within 1 cm from frame 9 with no early crossing,
+    while the crossing one gets a large first hit and stays nowhere (computed here from the throws)."""
+    from benchmarks import prediction_average
+    from jaxnae import data
+
+    dataset, _ = data.load_dataset(synthetic_root, ["Banana"], split="all")
+    tr, off = dataset.trajectories, np.array([0.02, 0.0, 0.0])
+    want_first = []
+    for i, name in enumerate(dataset.names):
+        n = int(tr.length[i])
+        goal = np.asarray(tr.position[i, n - 1], np.float64)
+        a, b = np.tile(goal + off, (n, 1)), np.tile(goal - off, (n, 1))
+        a[:9] = b[:9] = np.nan
+        a[20] = goal + off / 4  # a chance crossing: 0.5 cm off
+        want_first.append(float(tr.t[i, n - 1] - tr.t[i, 20]))
+        for method, g in (("a", a), ("b", b)):
+            folder = tmp_path / "eval" / "predictions" / method / "Banana"
+            folder.mkdir(parents=True, exist_ok=True)
+            np.savez(folder / f"{name}.npz", goal_pred=g.astype(np.float32))
+    out = tmp_path / "avg.json"
+    args = ["--data", synthetic_root, "--eval", str(tmp_path / "eval"), "--json", str(out), "--objects", "Banana",
+            "--methods", "a", "b"]
+    assert prediction_average.main(args) == 0
+    rows = {r["method"]: r for r in json.loads(out.read_text())["rows"]}
+    full = np.mean([float(tr.t[i, int(tr.length[i]) - 1] - tr.t[i, 9]) for i in range(len(tr.length))])
+    np.testing.assert_allclose(rows["a"]["first_hit_s"], np.mean(want_first), rtol=1e-5)
+    assert rows["a"]["stay_s"] == 0.0 and rows["a"]["early_crossing_share"] == 1.0
+    assert rows["b"]["first_hit_s"] == 0.0 and rows["b"]["stay_s"] == 0.0
+    np.testing.assert_allclose([rows["mean"]["first_hit_s"], rows["mean"]["stay_s"]], [full, full], rtol=1e-5)
+    assert rows["mean"]["early_crossing_share"] == 0.0
+    np.testing.assert_allclose(rows["b"]["goal_error_cm_0.2"], 2.0, rtol=1e-4)
+    assert rows["mean"]["goal_error_cm_0.2"] < 1e-3 and rows["mean"]["n"] == len(tr.length)
+    assert "| Banana | mean |" in (tmp_path / "avg.md").read_text()
+    (tmp_path / "eval" / "predictions" / "b" / "Banana" / f"{dataset.names[0]}.npz").unlink()
+    np.savez(tmp_path / "eval" / "predictions" / "a" / "Banana" / f"{dataset.names[1]}.npz", goal=np.zeros((3, 3)))
+    with pytest.raises(ValueError, match=rf"{dataset.names[1]}\.npz: field 'goal_pred'"):
+        prediction_average.object_rows(synthetic_root, str(tmp_path / "eval"), "Banana", ["a", "b"])
