@@ -64,7 +64,7 @@ def score(goal_preds, trajectories) -> dict:
 def object_rows(root: str, eval_dir: str, object_name: str, methods) -> list:
     dataset, _ = data.load_dataset(root, [object_name], split="all")
     present = [set(os.path.splitext(f)[0] for f in os.listdir(os.path.join(eval_dir, "predictions", m, object_name))
-                   if f.endswith(".npz") and not f.startswith(".tmp-"))
+                   if f.endswith(".npz") and not f.startswith(atomic.TMP_PREFIX))
                if os.path.isdir(os.path.join(eval_dir, "predictions", m, object_name)) else set() for m in methods]
     keep = [i for i, name in enumerate(dataset.names) if all(name in s for s in present)]
     if not keep:

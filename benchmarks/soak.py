@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnae import linalg, online, train
+from jaxnae import atomic, linalg, online, train
 
 DT = 1.0 / 120.0
 
@@ -165,9 +165,7 @@ def main(argv=None) -> int:
     result["ok"] = bool(ok)
     print(json.dumps(result, indent=1))
     if args.json:
-        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-        with open(args.json, "w") as f:
-            json.dump(result, f, indent=1)
+        atomic.write_json(args.json, result)
     return 0 if ok else 1
 
 

@@ -27,7 +27,7 @@ import time
 import jax
 import numpy as np
 
-from jaxnae import data, train
+from jaxnae import atomic, data, train
 
 
 def _machine() -> dict:
@@ -189,10 +189,8 @@ def main(argv=None) -> int:
         print(rows[-1], flush=True)
     result = {"machine": _machine(), "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
               "rows": rows}
-    with open(args.json, "w") as f:
-        json.dump(result, f, indent=1)
-    with open(os.path.splitext(args.json)[0] + ".md", "w") as f:
-        f.write(markdown(result))
+    atomic.write_json(args.json, result)
+    atomic.write_text(os.path.splitext(args.json)[0] + ".md", markdown(result))
     print(markdown(result))
     return 0
 

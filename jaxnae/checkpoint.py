@@ -8,11 +8,11 @@ goes to a temporary file in the same folder and is renamed into place, so a read
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 
 import jax
 import numpy as np
+
+from jaxnae import atomic
 
 _META = "__meta__"
 
@@ -32,20 +32,7 @@ def _write(path: str, arrays: dict, meta: dict, dtype=None, min_ndim: int = 0) -
         arrays = {k: v.astype(dtype) if np.issubdtype(v.dtype, np.floating) and v.ndim >= min_ndim else v
                   for k, v in arrays.items()}
     arrays[_META] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".npz")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; a checkpoint is read by other users and tools
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    atomic.write_npz(path, arrays, compressed=True, durable=True)
 
 
 def compact(src: str, dst: str, dtype=np.float16) -> None:

@@ -247,9 +247,7 @@ def write_predictions(out: str, object_name: str, result: dict) -> None:
             arrays = {"goal_pred": res["goal_pred"][i, :n].astype(np.float32)}
             if "goal_cov" in res:
                 arrays["goal_cov"] = res["goal_cov"][i, :n].astype(np.float32)
-            tmp = os.path.join(folder, f".tmp-{name}.npz")
-            np.savez(tmp, **arrays)
-            os.replace(tmp, os.path.join(folder, f"{name}.npz"))
+            atomic.write_npz(os.path.join(folder, f"{name}.npz"), arrays)
 
 
 def _finite_summary(values) -> dict:

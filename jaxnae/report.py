@@ -10,7 +10,7 @@ import datetime
 import os
 import platform
 
-from jaxnae import metrics
+from jaxnae import atomic, metrics
 
 
 def _method_order(names):
@@ -148,6 +148,5 @@ def write(out: str, root: str, results: dict, summary: dict, gen: dict, samples:
             "![predicted and recorded trajectories](trajectories.png)\n",
         ]
     text = "\n".join(parts)
-    with open(os.path.join(out, "report.md"), "w") as f:
-        f.write(text)
+    atomic.write_text(os.path.join(out, "report.md"), text)
     return text

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnae import augment, checkpoint, data, losses, metrics, nae, nae_df, optim, predictors, sharding, states
+from jaxnae import atomic, augment, checkpoint, data, losses, metrics, nae, nae_df, optim, predictors, sharding, states
 
 DATA_HELP = ("the paper's dataset folder, e.g. ../shared/data/nae_paper_dataset/origin (the released data of Yu et "
              "al., redistributed by github.com/Ngochuy2137/nae_dynamic, data/nae_paper_dataset/origin)")
@@ -412,8 +412,7 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
         print(f"resumed from {last_path} at epoch {int(state.epoch)}", file=sys.stderr)
     elif config.init_from:
         state = init(jax.random.PRNGKey(config.seed), _warm_start(state.params, config.init_from))
-    with open(os.path.join(config.out, "config.json"), "w") as f:
-        json.dump(config._asdict(), f, indent=1)
+    atomic.write_json(os.path.join(config.out, "config.json"), config._asdict())
     log_path = os.path.join(config.out, "metrics.jsonl")
     if not resume and os.path.exists(log_path):
         os.remove(log_path)

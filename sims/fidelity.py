@@ -23,6 +23,7 @@ import os
 import numpy as np
 from scipy.signal import savgol_filter
 
+from jaxnae import atomic
 from sims import objects, throws
 
 REAL_ROOT = "/work/shared/data/nae_paper_dataset/origin"
@@ -223,8 +224,7 @@ def main(argv=None) -> None:
     print(table)
     print("worst relative mean difference per object:", {k: round(v, 3) for k, v in worst.items()})
     if args.report:
-        with open(args.report, "w") as f:
-            f.write(table + "\n")
+        atomic.write_text(args.report, table + "\n")
 
 
 if __name__ == "__main__":

@@ -29,7 +29,6 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 import time
 from typing import NamedTuple
 
@@ -474,20 +473,6 @@ def folder_name(object_name: str, n: int) -> str:
     return f"trimmed_{objects.get(object_name).file_name}_{n}"
 
 
-def write_npz(path: str, fields: dict) -> None:
-    """Write one trajectory atomically (temp file in the same folder, then rename)."""
-    folder = os.path.dirname(path)
-    fd, tmp = tempfile.mkstemp(suffix=".npz.tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **fields)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
 def simulate_to_dir(object_name: str, n: int, out: str, seed: int = 0, ranges: Ranges = Ranges(),
                     chunk: int = CHUNK, progress: bool = True, log=print, mesh=None) -> dict:
     """Simulate ``n`` good throws and write them under ``out/trimmed_<Object>_<n>/``.
@@ -520,7 +505,7 @@ def simulate_to_dir(object_name: str, n: int, out: str, seed: int = 0, ranges: R
         for _, fields in trajs:
             if written == n:
                 break
-            write_npz(os.path.join(folder, f"trimmed_{name}_{written}.npz"), fields)
+            atomic.write_npz(os.path.join(folder, f"trimmed_{name}_{written}.npz"), fields)
             written += 1
             if bar is not None:
                 bar.update(1)

@@ -34,7 +34,7 @@ def test_layout_and_core_loader_round_trip(written):
     folder = os.path.join(root, "trimmed_Banana_6")
     names = sorted(os.listdir(folder))
     assert names == sorted([f"trimmed_Banana_{i}.npz" for i in range(N)] + ["_sim.json"])
-    assert not glob.glob(os.path.join(folder, "*.tmp"))
+    assert not glob.glob(os.path.join(folder, ".tmp-*"))
     assert data.available_objects(root) == ["Banana"]
     raws, skipped = data.load_object(root, "Banana")
     assert len(raws) == N and not skipped
