@@ -308,6 +308,26 @@ def _model_config_dict(mconf: predictors.ModelConfig) -> dict:
     return d
 
 
+# Config fields a resumed run may change: where things are, how often it validates, how far it goes.
+RESUMABLE_CHANGES = ("data", "out", "epochs", "eval_every", "skip_bad")
+# What a run whose config.json predates a field ran with.
+LEGACY_VALUES = {"filter_lr_scale": 1.0, "ema_epochs": 0.0, "aligned_acceleration": False, "nae_start": False}
+
+
+def resume_differences(saved: dict, config: Config) -> list:
+    """The fields in which ``config`` differs from ``saved`` (the config of the run it would resume), as
+    ``"name <there> there, <here> here"``; fields a resume may change, and fields the saved config predates
+    without a known legacy value, are not compared."""
+    out = []
+    for name, here in config._asdict().items():
+        if name in RESUMABLE_CHANGES or (name not in saved and name not in LEGACY_VALUES):
+            continue
+        there = saved.get(name, LEGACY_VALUES.get(name))
+        if there != here:
+            out.append(f"{name} {there!r} there, {here!r} here")
+    return out
+
+
 def model_config_from_dict(d: dict) -> predictors.ModelConfig:
     f = dict(d["filter"])
     f["init_std"] = tuple(f["init_std"])
@@ -402,12 +422,16 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
     last_path, best_path = os.path.join(config.out, "last.npz"), os.path.join(config.out, "best.npz")
     best = {"val_leading_time_s": -1.0}
     if resume and os.path.exists(last_path):
-        state, meta = _load_train_state(last_path, state)
+        meta = checkpoint.read_meta(last_path)
         saved = model_config_from_dict(meta["model_config"])
-        if saved != mconf:  # e.g. a run started before a default changed, resumed without its flags
-            diffs = "; ".join(f"{k} {getattr(saved, k)!r} there, {getattr(mconf, k)!r} here"
-                              for k in mconf._fields if getattr(saved, k) != getattr(mconf, k))
-            raise ValueError(f"{last_path}: its model differs from this run's ({diffs}); resume with its flags")
+        diffs = resume_differences(meta["config"], config)  # e.g. a run started before a default changed
+        named = {d.split()[0] for d in diffs}
+        diffs += [f"{k} {getattr(saved, k)!r} there, {getattr(mconf, k)!r} here"
+                  for k in mconf._fields if getattr(saved, k) != getattr(mconf, k) and k not in named]
+        if diffs:
+            raise ValueError(f"{last_path}: that run's settings differ from this one's ({'; '.join(diffs)}); "
+                             "resume with its flags")
+        state, meta = _load_train_state(last_path, state)
         best = meta.get("best", best)
         print(f"resumed from {last_path} at epoch {int(state.epoch)}", file=sys.stderr)
     elif config.init_from:

@@ -231,3 +231,18 @@ def test_fine_tune_logs_its_start_and_keeps_the_parameter_average(synthetic_root
         np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-6)
     assert not all(np.allclose(np.asarray(g), np.asarray(x), atol=1e-6)
                    for g, x in zip(jax.tree.leaves(best), jax.tree.leaves(state.params)))
+
+
+def test_resume_refuses_other_settings_and_knows_what_older_runs_ran_with():
+    """A resumed run must train as the run it continues: every setting but where things are and how far it
+    goes must match; a config saved before a field existed is compared with what such runs ran with."""
+    config = train.Config(lr=3e-4, filter_lr_scale=100.0)
+    saved = dict(config._asdict(), epochs=50, out="elsewhere", data="/moved")
+    assert train.resume_differences(saved, config) == []
+    assert train.resume_differences(dict(saved, lr=1e-3), config) == ["lr 0.001 there, 0.0003 here"]
+    old = {k: v for k, v in saved.items() if k not in ("filter_lr_scale", "ema_epochs", "nae_start")}
+    assert train.resume_differences(old, config) == ["filter_lr_scale 1.0 there, 100.0 here",
+                                                     "nae_start False there, True here"]
+    assert train.resume_differences(old, config._replace(filter_lr_scale=1.0, nae_start=False)) == []
+    del old["sim_throws"]  # a field without a known legacy value is not compared
+    assert train.resume_differences(old, config._replace(filter_lr_scale=1.0, nae_start=False, sim_throws=9)) == []
