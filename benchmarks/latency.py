@@ -360,15 +360,12 @@ def main(argv=None) -> int:
             "load_before": [round(x, 2) for x in os.getloadavg()]}
     meta["machine_measured"] = measure_machine(device)
     rows = []
-    md_path = os.path.splitext(args.json)[0] + ".md"
-    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
 
     def save(complete: bool) -> dict:
         """JSON + table of the rows so far, rewritten after every row group (a time box keeps its part)."""
         meta["load_after"] = [round(x, 2) for x in os.getloadavg()]
         result = {"rows": rows, "meta": meta, "complete": complete}
-        atomic.write_json(args.json, result)
-        atomic.write_text(md_path, markdown(result))
+        atomic.write_json_and_table(args.json, result, markdown)
         return result
 
     for batch in batches:

@@ -205,10 +205,7 @@ def main(argv=None) -> int:
                   "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                   "settings": {**settings, "seconds_total": round(time.perf_counter() - began, 1)},
                   "command": command, "complete": complete}
-        atomic.write_json(args.json, result)
-        md = markdown(result)
-        atomic.write_text(os.path.splitext(args.json)[0] + ".md", md)
-        return md
+        return atomic.write_json_and_table(args.json, result, markdown)
 
     md = save(run(settings, counts, save=save), complete=True)
     print(md)

@@ -125,10 +125,7 @@ def main(argv=None) -> int:
     result = {"machine": {"host": platform.node() or platform.machine(), "cpus": os.cpu_count(),
                           "jax": jax.__version__}, "split": args.split, "checkpoints": args.checkpoints,
               "date": datetime.date.today().isoformat(), "rows": rows}
-    atomic.write_json(args.json, result)
-    md = markdown(result)
-    atomic.write_text(os.path.splitext(args.json)[0] + ".md", md)
-    print(md)
+    print(atomic.write_json_and_table(args.json, result, markdown))
     return 0
 
 

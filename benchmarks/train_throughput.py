@@ -189,9 +189,7 @@ def main(argv=None) -> int:
         print(rows[-1], flush=True)
     result = {"machine": _machine(), "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
               "rows": rows}
-    atomic.write_json(args.json, result)
-    atomic.write_text(os.path.splitext(args.json)[0] + ".md", markdown(result))
-    print(markdown(result))
+    print(atomic.write_json_and_table(args.json, result, markdown))
     return 0
 
 

@@ -44,6 +44,15 @@ def write_json(path: str, value, default=None) -> None:
     write_text(path, json.dumps(value, indent=1, default=default))
 
 
+def write_json_and_table(path: str, result: dict, markdown: Callable[[dict], str]) -> str:
+    """A benchmark's output: ``result`` as JSON at ``path`` and ``markdown(result)`` beside it (``.md``), each
+    atomically; returns the markdown."""
+    write_json(path, result)
+    md = markdown(result)
+    write_text(os.path.splitext(path)[0] + ".md", md)
+    return md
+
+
 def write_npz(path: str, arrays: dict, compressed: bool = False, durable: bool = False) -> None:
     """Replace the file at ``path`` with an ``.npz`` of ``arrays`` ({name: array}) atomically."""
     save = np.savez_compressed if compressed else np.savez
