@@ -373,14 +373,27 @@ def _warm_start(params, path: str):
     return src_nae
 
 
+def objects_of(config: Config) -> list:
+    """The objects a run trains on: ``config.object`` is one name, a comma-separated list, or ``all``
+    (``data.OBJECTS``); each object's own 90/10 split either way, so the validation throws are the same."""
+    if config.object == "all":
+        return list(data.OBJECTS)
+    names = [n.strip() for n in config.object.split(",") if n.strip()]
+    if not names:
+        raise ValueError(f"--object {config.object!r}: no object named")
+    return names
+
+
 def load_training_data(config: Config):
-    """(train Dataset, val Dataset, skipped files) for the config's object."""
-    root = config.data
+    """(train Dataset, val Dataset, skipped files) for the config's object(s)."""
+    root, objects = config.data, objects_of(config)
     if root is None:
         from sims import throws  # the simulator is the default data source
 
-        root = throws.ensure_dataset(config.object, config.sim_throws, os.path.join(".cache", "sim"), seed=config.seed)
-    kwargs = dict(objects=[config.object], seed=config.split_seed, val_fraction=config.val_fraction,
+        if len(objects) != 1:
+            raise ValueError(f"--object {config.object}: simulated throws are made for one object per run")
+        root = throws.ensure_dataset(objects[0], config.sim_throws, os.path.join(".cache", "sim"), seed=config.seed)
+    kwargs = dict(objects=objects, seed=config.split_seed, val_fraction=config.val_fraction,
                   skip_bad=config.skip_bad)
     train, skipped = data.load_dataset(root, split="train", **kwargs)
     val, _ = data.load_dataset(root, split="val", **kwargs)
@@ -496,7 +509,7 @@ def _parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     defaults = Config()
     helps = {"data": DATA_HELP + "; without it, throws are simulated (needs the [sim] extra)",
-             "object": f"one of {data.OBJECTS}", "model": "nae or nae_df", "out": "output folder",
+             "object": f"one of {data.OBJECTS}, a comma-separated list of them, or all (trained together)", "model": "nae or nae_df", "out": "output folder",
              "start_window": "0: physics steps start from the causal quadratic fit's p, v; W > 0 (at most "
                              "--causal-window): from p, v fitted to the last W frames with NAE's own accelerations"}
     for name, value in defaults._asdict().items():

@@ -246,3 +246,28 @@ def test_resume_refuses_other_settings_and_knows_what_older_runs_ran_with():
     assert train.resume_differences(old, config._replace(filter_lr_scale=1.0, nae_start=False)) == []
     del old["sim_throws"]  # a field without a known legacy value is not compared
     assert train.resume_differences(old, config._replace(filter_lr_scale=1.0, nae_start=False, sim_throws=9)) == []
+
+
+def test_several_objects_train_together_each_with_its_own_split(synthetic_root, tmp_path):
+    """--object A,B (or all) trains on the union of each object's own train split, so every object's
+    validation throws are the ones its single-object run validates on."""
+    from conftest import parabola, write_throw
+
+    for i in range(9):
+        t, p = parabola(n=70 + i, drag=0.2)
+        write_throw(os.path.join(synthetic_root, "trimmed_Gourd_9", f"trimmed_Gourd_{i}.npz"), t, p)
+    both = train.Config(data=synthetic_root, object="Banana, Gourd")
+    assert train.objects_of(both) == ["Banana", "Gourd"]
+    assert train.objects_of(train.Config(object="all")) == list(data.OBJECTS)
+    tr, val, _ = train.load_training_data(both)
+    for name in ("Banana", "Gourd"):
+        one_tr, one_val, _ = train.load_training_data(both._replace(object=name))
+        assert [n for n, o in zip(tr.names, tr.objects) if o == name] == list(one_tr.names)
+        assert [n for n, o in zip(val.names, val.objects) if o == name] == list(one_val.names)
+    assert len(tr.names) == 11 + 8 and len(val.names) == 1 + 1
+    with pytest.raises(ValueError, match="no object named"):
+        train.objects_of(train.Config(object=" , "))
+    with pytest.raises(ValueError, match="one object per run"):
+        train.load_training_data(train.Config(data=None, object="Banana,Gourd"))
+    with pytest.raises(data.DataError, match="trimmed_Bottle_<N>"):
+        train.load_training_data(both._replace(object="Banana,Bottle"))
