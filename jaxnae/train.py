@@ -1,13 +1,14 @@
 """Training of NAE and NAE-DF: ``python -m jaxnae.train --data DIR --object Banana --model nae_df --out runs/NAME``.
 
 ``make_train(config, data)`` builds everything a run needs and returns pure functions (PureJaxRL style):
-``init(key) -> TrainState`` and ``epoch(state) -> (state, metrics)``, where one epoch is a single jitted
+``init(key[, params]) -> TrainState`` and ``epoch(state) -> (state, metrics)``, where one epoch is a single jitted
 ``lax.scan`` over minibatches, the loss vmapped over throws and augmentation drawn inside the step. The key of
 epoch e is ``fold_in(seed key, e)``, so a run resumed from its last checkpoint ends with the same parameters
 as one that was never interrupted.
 
-Written to ``--out``: ``metrics.jsonl`` (one line per epoch), ``last.npz`` (everything needed to resume),
-``best.npz`` (parameters with the best validation Leading Time) and ``config.json``.
+Written to ``--out``: ``metrics.jsonl`` (one line per epoch; epoch 0 is the starting point of a fine-tune),
+``last.npz`` (everything needed to resume), ``best.npz`` (parameters with the best validation Leading Time:
+the moving average of the parameters with ``--ema-epochs``) and ``config.json``.
 """
 
 from __future__ import annotations
@@ -434,7 +435,8 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
     state = init(jax.random.PRNGKey(config.seed))
     last_path, best_path = os.path.join(config.out, "last.npz"), os.path.join(config.out, "best.npz")
     best = {"val_leading_time_s": -1.0}
-    if resume and os.path.exists(last_path):
+    resumed = resume and os.path.exists(last_path)  # --resume before the first epoch was saved starts afresh
+    if resumed:
         meta = checkpoint.read_meta(last_path)
         saved = model_config_from_dict(meta["model_config"])
         diffs = resume_differences(meta["config"], config)  # e.g. a run started before a default changed
@@ -451,7 +453,7 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
         state = init(jax.random.PRNGKey(config.seed), _warm_start(state.params, config.init_from))
     atomic.write_json(os.path.join(config.out, "config.json"), config._asdict())
     log_path = os.path.join(config.out, "metrics.jsonl")
-    if not resume and os.path.exists(log_path):
+    if not resumed and os.path.exists(log_path):
         os.remove(log_path)
     bar = tqdm(total=config.epochs, initial=int(state.epoch), disable=not progress, desc=f"{config.model} {config.object}")
     row = {}
