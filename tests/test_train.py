@@ -1,3 +1,4 @@
+import glob
 import json
 import os
 import signal
@@ -73,8 +74,17 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(synthetic_root
     train.run(config, progress=False)
     last = str(tmp_path / "run" / "last.npz")
     good = _leaves(last)
+    # the same run resumed on throws moved to a folder where they are 1e20 times larger: finite files, but
+    # the loss overflows float32 in the first epoch
+    huge = tmp_path / "huge"
+    for path in glob.glob(os.path.join(synthetic_root, "*", "*.npz")):
+        with np.load(path) as f:
+            fields = {k: f[k] for k in f.files}
+        fields["position"] = fields["position"] * np.float32(1e20)
+        os.makedirs(huge / os.path.basename(os.path.dirname(path)), exist_ok=True)
+        np.savez(huge / os.path.basename(os.path.dirname(path)) / os.path.basename(path), **fields)
     with pytest.raises(FloatingPointError, match="not finite.*last.npz"):
-        train.run(config._replace(epochs=6, lr=float("nan")), resume=True, progress=False)
+        train.run(config._replace(epochs=6, data=str(huge)), resume=True, progress=False)
     assert checkpoint.read_meta(last)["epoch"] == 3
     for a, b in zip(good, _leaves(last)):
         np.testing.assert_array_equal(a, b)
