@@ -17,6 +17,7 @@ import argparse
 import datetime
 import os
 import platform
+import sys
 
 import numpy as np
 
@@ -101,7 +102,7 @@ def main(argv=None) -> int:
     try:
         rows = [r for name in args.objects for r in object_rows(args.data, args.eval, name, args.methods)]
     except (ValueError, data.DataError) as exc:
-        print(f"error: {exc}")
+        print(f"error: {exc}", file=sys.stderr)
         return 1
     result = {"machine": {"host": platform.node() or platform.machine(), "cpus": os.cpu_count()},
               "eval": args.eval, "methods": args.methods, "date": datetime.date.today().isoformat(), "rows": rows}

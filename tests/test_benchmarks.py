@@ -123,7 +123,7 @@ def test_start_state_rows_on_smooth_flights(synthetic_root, tmp_path):
     assert "| Banana | known_acc_8 |" in (tmp_path / "start.md").read_text()
 
 
-def test_prediction_average_scores_each_method_and_their_mean(synthetic_root, tmp_path):
+def test_prediction_average_scores_each_method_and_their_mean(synthetic_root, tmp_path, capsys):
     """Two predictors 2 cm off the goal on opposite sides, one of them crossing the 1 cm ball by chance at one
     frame: their frame-by-frame mean is exact, so it stays within 1 cm from frame 9 with no early crossing,
     while the crossing one gets a large first hit and stays nowhere (computed here from the throws)."""
@@ -162,3 +162,6 @@ def test_prediction_average_scores_each_method_and_their_mean(synthetic_root, tm
     np.savez(tmp_path / "eval" / "predictions" / "a" / "Banana" / f"{dataset.names[1]}.npz", goal=np.zeros((3, 3)))
     with pytest.raises(ValueError, match=rf"{dataset.names[1]}\.npz: field 'goal_pred'"):
         prediction_average.object_rows(synthetic_root, str(tmp_path / "eval"), "Banana", ["a", "b"])
+    capsys.readouterr()
+    assert prediction_average.main(args) == 1
+    assert f"{dataset.names[1]}.npz: field 'goal_pred'" in capsys.readouterr().err
