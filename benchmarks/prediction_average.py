@@ -28,12 +28,25 @@ EARLY_S = 0.1  # s: a first hit this much before the stay time counts as a chanc
 MEAN = "mean"
 
 
+def predictions_folder(eval_dir: str, method: str, object_name: str) -> str:
+    return os.path.join(eval_dir, "predictions", method, object_name)
+
+
+def throws_predicted(eval_dir: str, method: str, object_name: str) -> set:
+    """Names of the throws ``method`` has goal predictions for (none if its folder is missing)."""
+    folder = predictions_folder(eval_dir, method, object_name)
+    if not os.path.isdir(folder):
+        return set()
+    return {os.path.splitext(f)[0] for f in os.listdir(folder)
+            if f.endswith(".npz") and not f.startswith(atomic.TMP_PREFIX)}
+
+
 def load_goal_predictions(eval_dir: str, method: str, object_name: str, names) -> list:
     """[T_i, 3] goal predictions (m, y up) of ``method`` for each throw in ``names``; a missing or malformed
     file raises ``ValueError`` naming it."""
     out = []
     for name in names:
-        path = os.path.join(eval_dir, "predictions", method, object_name, f"{name}.npz")
+        path = os.path.join(predictions_folder(eval_dir, method, object_name), f"{name}.npz")
         if not os.path.exists(path):
             raise ValueError(f"{path}: no goal predictions of {method} for {object_name} throw {name}")
         with np.load(path) as f:
@@ -64,9 +77,7 @@ def score(goal_preds, trajectories) -> dict:
 
 def object_rows(root: str, eval_dir: str, object_name: str, methods) -> list:
     dataset, _ = data.load_dataset(root, [object_name], split="all")
-    present = [set(os.path.splitext(f)[0] for f in os.listdir(os.path.join(eval_dir, "predictions", m, object_name))
-                   if f.endswith(".npz") and not f.startswith(atomic.TMP_PREFIX))
-               if os.path.isdir(os.path.join(eval_dir, "predictions", m, object_name)) else set() for m in methods]
+    present = [throws_predicted(eval_dir, m, object_name) for m in methods]
     keep = [i for i, name in enumerate(dataset.names) if all(name in s for s in present)]
     if not keep:
         raise ValueError(f"{eval_dir}: no {object_name} throw has predictions of every method {list(methods)}")
@@ -79,7 +90,8 @@ def object_rows(root: str, eval_dir: str, object_name: str, methods) -> list:
 def markdown(result: dict) -> str:
     lines = [f"# Goal predictions and their mean ({result['date']}, {result['machine']['host']}, "
              f"{result['machine']['cpus']} cpus)", "",
-             f"Predictions: `{result['eval']}`; `{MEAN}` = the frame-by-frame mean of {', '.join(result['methods'])}.", "",
+             f"Predictions: `{result['eval']}`; `{MEAN}` = the frame-by-frame mean of "
+             f"{', '.join(result['methods'])}.", "",
              "| object | method | first hit (s) | stay (s) | early crossings | goal error 0.1 / 0.2 / 0.3 s (cm) | n |",
              "|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
