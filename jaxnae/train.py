@@ -458,6 +458,10 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
     bar = tqdm(total=config.epochs, initial=int(state.epoch), disable=not progress, desc=f"{config.model} {config.object}")
     row = {}
 
+    def log(row: dict) -> None:
+        with open(log_path, "a") as f:
+            f.write(json.dumps(row) + "\n")
+
     def validate(state: TrainState, row: dict, best: dict) -> dict:
         """Add the validation Leading Times of ``state`` to ``row``; returns the best so far (best.npz written)."""
         params = sharding.to_host(evaluated_params(config, state))
@@ -474,8 +478,7 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
     if config.init_from and int(state.epoch) == 0:  # where a fine-tune starts: the first point of its curve
         row = {"epoch": 0}
         best = validate(state, row, best)
-        with open(log_path, "a") as f:
-            f.write(json.dumps(row) + "\n")
+        log(row)
     began = time.perf_counter()
     while int(state.epoch) < config.epochs:
         if time_limit_s > 0 and time.perf_counter() - began > time_limit_s:
@@ -495,8 +498,7 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
             best = validate(state, row, best)
         checkpoint.save(last_path, sharding.to_host(state._asdict()),
                         _meta(config, epoch, {"kind": "train_state", "best": best, "n_train": n_train}))
-        with open(log_path, "a") as f:
-            f.write(json.dumps(row) + "\n")
+        log(row)
         bar.set_postfix(loss=f"{out['loss']:.4g}", val_lt=f"{best['val_leading_time_s']:.3f}")
         bar.update(1)
         if 0 < target_lt_s <= row.get("val_leading_time_s", -1.0):
