@@ -1,6 +1,7 @@
 """Training speed: throws per second through a training step, and time to reach a validation Leading Time.
 
-    python -m benchmarks.train_throughput --data DIR --object Banana --json OUT.json [--torch] [--time-to-lt 0.25]
+    python -m benchmarks.train_throughput --data DIR --object Banana --json OUT.json [--torch] [--time-to-lt 0.25
+        [--max-epochs 200] [--fine-tune-epochs 40]]
 
 Rows of OUT.json (``{"machine": …, "date": …, "rows": [...]}``):
 - ``{"impl": "jaxnae", "model": "nae"|"nae_df", "device", "batch", "throws_per_s", "epoch_s", "compile_s"}``:
@@ -9,7 +10,11 @@ Rows of OUT.json (``{"machine": …, "date": …, "rows": [...]}``):
   2 × 128 LSTM, FC decoder), the same teacher-forced pass plus ``splits`` free-running rollouts to the end of
   each throw, MSE, Adam, run eagerly the way a PyTorch training loop runs;
 - with ``--time-to-lt T``: ``{"impl": "jaxnae", "kind": "time_to_lt", "target_s": T, "reached_s": wall seconds
-  or null, "epochs": …}`` from a full training run that stops once validation Leading Time ≥ T.
+  or null, "wall_s", "epochs", "stage_epochs", "val_leading_time_s" (the last evaluation),
+  "best_val_leading_time_s", "best_val_leading_time_stay_s", "best_epoch"}`` from a full training run
+  (``--max-epochs``, evaluated every ``train.Config.eval_every`` epochs; then, with ``--fine-tune-epochs F`` and
+  the target not reached, a fine-tune of its best checkpoint, see :func:`time_to_lt`) that stops once
+  validation Leading Time ≥ T.
 A markdown table is written next to the JSON.
 """
 
@@ -27,7 +32,7 @@ import time
 import jax
 import numpy as np
 
-from jaxnae import atomic, data, train
+from jaxnae import atomic, checkpoint, data, train
 
 
 def _machine() -> dict:
@@ -128,19 +133,40 @@ def torch_rows(config: train.Config, epochs: int) -> list:
              "epoch_s": per_epoch, "compile_s": warm, "n_train": n, "torch_threads": torch.get_num_threads()}]
 
 
-def time_to_lt(config: train.Config, target: float) -> dict:
+FINE_TUNE = {"lr": 3e-4, "warmup_epochs": 2, "eval_every": 5}  # how the shipped files were fine-tuned
+
+
+def time_to_lt(config: train.Config, target: float, fine_tune_epochs: int = 0) -> dict:
     """Train from scratch, evaluating every ``eval_every`` epochs, until validation Leading Time ≥ ``target``.
 
-    The wall time counts everything a user waits for: loading, compiling, training and the evaluations.
+    With ``fine_tune_epochs`` > 0, a run that ends short of the target is followed by a fine-tune from its best
+    checkpoint for that many epochs (``FINE_TUNE``: the second stage of the shipped files' recipe), which stops
+    at the target too. The wall time counts everything a user waits for: loading, compiling, training and the
+    evaluations, of both stages. ``epochs`` and ``best_epoch`` count the epochs of both stages.
     """
     with tempfile.TemporaryDirectory() as out:
+        stages = [config._replace(out=os.path.join(out, "scratch"))]
+        if fine_tune_epochs > 0:
+            stages.append(config._replace(out=os.path.join(out, "fine_tune"), epochs=fine_tune_epochs,
+                                          init_from=os.path.join(stages[0].out, "best.npz"), **FINE_TUNE))
         start = time.perf_counter()
-        row = train.run(config._replace(out=out), progress=False, target_lt_s=target)
+        done_epochs, best, stage_epochs = 0, {"val_leading_time_s": -1.0}, []
+        for stage in stages:
+            row = train.run(stage, progress=False, target_lt_s=target)
+            found = checkpoint.read_meta(os.path.join(stage.out, "best.npz"))["validation"]
+            if found["val_leading_time_s"] > best["val_leading_time_s"]:
+                best = {**found, "epoch": done_epochs + found["epoch"]}
+            done_epochs += row.get("epoch", 0)
+            stage_epochs.append(row.get("epoch", 0))
+            if row.get("val_leading_time_s", -1.0) >= target:
+                break
         elapsed = time.perf_counter() - start
     reached = row.get("val_leading_time_s", -1.0) >= target
     return {"impl": "jaxnae", "kind": "time_to_lt", "model": config.model, "device": jax.devices()[0].platform,
-            "target_s": target, "reached_s": elapsed if reached else None, "epochs": row.get("epoch"),
-            "val_leading_time_s": row.get("val_leading_time_s")}
+            "target_s": target, "reached_s": elapsed if reached else None, "wall_s": elapsed,
+            "epochs": done_epochs, "stage_epochs": stage_epochs, "val_leading_time_s": row.get("val_leading_time_s"),
+            "best_val_leading_time_s": best["val_leading_time_s"],
+            "best_val_leading_time_stay_s": best["val_leading_time_stay_s"], "best_epoch": best["epoch"]}
 
 
 def markdown(result: dict) -> str:
@@ -156,8 +182,12 @@ def markdown(result: dict) -> str:
     for r in result["rows"]:
         if r.get("kind") == "time_to_lt":
             reached = "not reached" if r["reached_s"] is None else f"{r['reached_s']:.0f} s"
+            parts = r.get("stage_epochs", [])
+            stages = f" ({parts[0]} from scratch + {parts[1]} fine-tuning)" if len(parts) > 1 else ""
+            best = (f"; best {r['best_val_leading_time_s']:.3f} s (stay {r['best_val_leading_time_stay_s']:.3f} s) "
+                    f"at epoch {r['best_epoch']}, {r['wall_s']:.0f} s in all" if "best_epoch" in r else "")
             lines.append(f"\nTime to validation Leading Time >= {r['target_s']} s ({r['model']}, {r['device']}): "
-                         f"{reached} after {r['epochs']} epochs (last {r['val_leading_time_s']}).")
+                         f"{reached} after {r['epochs']} epochs{stages} (last {r['val_leading_time_s']:.3f} s{best}).")
     return "\n".join(lines) + "\n"
 
 
@@ -172,6 +202,8 @@ def main(argv=None) -> int:
     p.add_argument("--torch", action="store_true", help="also time the PyTorch version (needs torch)")
     p.add_argument("--time-to-lt", type=float, default=0.0, help="also train NAE until this validation LT (s)")
     p.add_argument("--max-epochs", type=int, default=200, help="epoch budget (schedule length) for --time-to-lt")
+    p.add_argument("--fine-tune-epochs", type=int, default=0,
+                   help="--time-to-lt: if the target is not reached, fine-tune the best checkpoint this many epochs")
     args = p.parse_args(argv)
     base = train.Config(data=args.data, object=args.object, batch_size=args.batch_size)
     rows = []
@@ -185,7 +217,8 @@ def main(argv=None) -> int:
         except ImportError:
             print("torch is not installed: PyTorch row skipped")
     if args.time_to_lt > 0:
-        rows.append(time_to_lt(base._replace(model="nae", epochs=args.max_epochs), args.time_to_lt))
+        rows.append(time_to_lt(base._replace(model="nae", epochs=args.max_epochs), args.time_to_lt,
+                               args.fine_tune_epochs))
         print(rows[-1], flush=True)
     result = {"machine": _machine(), "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
               "rows": rows}

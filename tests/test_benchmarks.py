@@ -165,3 +165,36 @@ def test_prediction_average_scores_each_method_and_their_mean(synthetic_root, tm
     capsys.readouterr()
     assert prediction_average.main(args) == 1
     assert f"{dataset.names[1]}.npz: field 'goal_pred'" in capsys.readouterr().err
+
+
+def test_time_to_lt_reports_the_best_evaluation_of_both_stages_when_the_target_is_missed(synthetic_root, tmp_path,
+                                                                                           monkeypatch):
+    from benchmarks import train_throughput
+    from jaxnae import train
+
+    logs, real_run = [], train.run
+
+    def run_and_keep_log(config, **kwargs):
+        row = real_run(config, **kwargs)
+        logs.append([json.loads(line) for line in open(os.path.join(config.out, "metrics.jsonl"))])
+        return row
+
+    monkeypatch.setattr(train, "run", run_and_keep_log)
+    config = train.Config(data=synthetic_root, object="Banana", model="nae", epochs=4, width=16, layers=1, splits=1,
+                          batch_size=4, eval_every=1, lr=3e-3, warmup_epochs=1)
+    row = train_throughput.time_to_lt(config, target=10.0, fine_tune_epochs=3)  # no throw lasts 10 s
+    scratch, fine = ([r for r in rows if "val_leading_time_s" in r] for rows in logs)
+    assert [r["epoch"] for r in scratch] == [1, 2, 3, 4] and [r["epoch"] for r in fine] == [0, 3]
+    # the fine-tune starts from the first stage's best and validates it again as its epoch 0
+    assert fine[0]["val_leading_time_s"] == max(r["val_leading_time_s"] for r in scratch)
+    evaluated = scratch + [{**r, "epoch": 4 + r["epoch"]} for r in fine]
+    best = max(evaluated, key=lambda r: r["val_leading_time_s"])  # the first of equal ones is kept, as train does
+    assert row["reached_s"] is None and row["epochs"] == 7 and row["stage_epochs"] == [4, 3]
+    assert positive(row["wall_s"]) and row["val_leading_time_s"] == fine[-1]["val_leading_time_s"]
+    assert row["best_epoch"] == best["epoch"]
+    assert row["best_val_leading_time_s"] == pytest.approx(best["val_leading_time_s"])
+    assert row["best_val_leading_time_stay_s"] == pytest.approx(best["val_leading_time_stay_s"])
+    table = train_throughput.markdown({"machine": {"device": "cpu", "platform": "cpu", "cpus": 2, "jax": "x"},
+                                       "date": "d", "rows": [row]})
+    assert "not reached after 7 epochs (4 from scratch + 3 fine-tuning)" in table
+    assert f"at epoch {best['epoch']}" in table
