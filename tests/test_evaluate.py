@@ -13,9 +13,12 @@ from jaxnae import data, evaluate, fitted, metrics, predictors, train
 
 def test_evaluate_writes_the_contracted_outputs(synthetic_root, tmp_path):
     ckpts = tmp_path / "checkpoints"
-    for model in ("nae", "nae_df"):
-        config = train.Config(data=synthetic_root, object="Banana", model=model, out=str(tmp_path / model), epochs=2,
-                              width=8, layers=1, splits=1, batch_size=4, eval_every=1000)
+    for model, epochs in (("nae", 2), ("nae_df", 0)):
+        # NAE-DF: no training epoch (its compile is the slow part), the filter as initialised on the NAE above,
+        # which a fine-tune validates and keeps as its epoch 0
+        config = train.Config(data=synthetic_root, object="Banana", model=model, out=str(tmp_path / model),
+                              epochs=epochs, width=8, layers=1, splits=1, batch_size=4, eval_every=1000,
+                              init_from=str(tmp_path / "nae" / "best.npz") if model == "nae_df" else "")
         train.run(config, progress=False)
         os.makedirs(ckpts / model, exist_ok=True)
         shutil.copy(tmp_path / model / "best.npz", ckpts / model / "Banana.npz")

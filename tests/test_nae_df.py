@@ -155,7 +155,8 @@ def test_gradients_through_the_filter(x64):
         nll = jax.vmap(kalman.gaussian_nll)(target[11:16], pred)
         return jnp.sum(nll) + jnp.sum(jax.vmap(kalman.gaussian_nll)(target[:11], jax.tree.map(lambda x: x[:11], filtered)))
 
-    check_grads(loss, (params.log_q, params.noise_head.weight, pos), order=1, modes=["rev"], atol=1e-4, rtol=1e-4)
+    check_grads(jax.jit(loss), (params.log_q, params.noise_head.weight, pos), order=1, modes=["rev"], atol=1e-4,
+                rtol=1e-4)
 
 
 def test_initial_noise_is_what_the_training_config_asks(x64):

@@ -42,7 +42,8 @@ def test_short_training_lowers_the_loss(synthetic_root, tmp_path, model):
 
 
 def test_killed_run_resumes_to_the_same_parameters(synthetic_root, tmp_path):
-    epochs = ["--epochs", "120"]
+    # NAE: resuming is the same code for both models, and NAE-DF's compile would triple the test's time
+    epochs = ["--epochs", "120", "--model", "nae"]
     ref = subprocess.run(_cmd(synthetic_root, tmp_path / "ref", *epochs), capture_output=True, text=True)
     assert ref.returncode == 0, ref.stderr
     out = tmp_path / "killed"
