@@ -24,7 +24,8 @@ of ``sims.throws.randomize``, then *aimed*: the contact-free flight is simulated
 same integrator and step, so it is exactly the catch world's flight until contact), and the release is
 shifted horizontally so that the flight comes down through the catch height at a point drawn uniformly
 in a disc of ``aim_radius`` about the aim centre (the thrower aims at the catcher; the real +Z throws'
-last frames spread ~0.3 m per axis). That flight is the ``oracle``'s "true future".
+last frames spread ~0.3 m per axis). That flight is the ``oracle``'s "true future". A release that cannot
+reach the catch height is redrawn (``catchable_release``).
 
 Latencies (assumed; the paper states none): perception 1 frame (8.3 ms: mocap processing and transport),
 control 1 frame (8.3 ms: one 125 Hz UR servo cycle), so a command acts on data 16.7 ms old.
@@ -232,11 +233,32 @@ def _descending_crossing(times, points, height):
     return hit, c.time, c.point
 
 
+RELEASE_DRAWS = 8  # draws of a release at most, for one that can reach the catch height
+
+
+def catchable_release(key, profile: throws.Profile, height, draws: int = RELEASE_DRAWS) -> throws.Release:
+    """``throws.sample_release(key)``, redrawn (keys ``fold_in(key, i)``, at most ``draws`` in all) while its
+    drag-free apex z0 + max(vz, 0)² / 2g (m, MuJoCo z up) stays below ``height``: such a throw never comes
+    down through the catch plane, so it is no catch trial (seed 1 of the banana runs had one in 32, apex
+    1.31 m against the 1.49 m catch height). Drag only lowers the apex, so every release that could cross
+    is its first draw, unchanged; one whose real apex still falls short is counted ``unreachable``."""
+    def apex(rel):
+        return rel.qpos[2] + jnp.maximum(rel.qvel[2], 0.0) ** 2 / (2 * -throws.GRAVITY_MJ[2])
+
+    def body(carry):
+        i, _ = carry
+        return i + 1, throws.sample_release(jax.random.fold_in(key, i), profile)
+
+    _, release = jax.lax.while_loop(lambda c: (apex(c[1]) < height) & (c[0] < draws), body,
+                                    (jnp.ones((), jnp.int32), throws.sample_release(key, profile)))
+    return release
+
+
 def make_world(scene_arrays, key) -> World:
     """Sample, randomise, fly and aim one throw (see the module docstring). Vmap over keys."""
     flight_model, params, profile, ranges, config = scene_arrays
     k_rel, k_phys, k_aim, k_noise = jax.random.split(key, 4)
-    release = throws.sample_release(k_rel, profile)
+    release = catchable_release(k_rel, profile, config.aim_centre[2])
     qpos0, qvel0 = _turn_around(release)
     fields, wparams = throws.randomize(k_phys, flight_model, params, ranges)
     model = flight_model.tree_replace(fields)

@@ -13,6 +13,28 @@ import pytest
 from sims import catch, throws, ur5
 
 
+def test_releases_that_cannot_reach_the_catch_height_are_redrawn_and_the_others_kept():
+    profile = throws.Profile(*(jnp.asarray(x, jnp.float32) for x in throws.PROFILES["banana"]))
+    keys = throws.world_keys(int(np.random.SeedSequence().entropy % 2**31), 0, 256)
+
+    def apex(rel):  # drag-free, float64
+        z, vz = np.asarray(rel.qpos[:, 2], np.float64), np.asarray(rel.qvel[:, 2], np.float64)
+        return z + np.maximum(vz, 0.0) ** 2 / (2 * 9.81)
+
+    first = jax.vmap(lambda k: throws.sample_release(k, profile))(keys)
+    height = float(np.quantile(apex(first), 0.3))  # a catch plane that 30% of the first draws never reach
+    got = jax.jit(jax.vmap(lambda k: catch.catchable_release(k, profile, height)))(keys)
+    low = apex(first) < height
+    assert 0.2 < low.mean() < 0.4
+    assert (apex(got) >= height - 1e-5).all()
+    np.testing.assert_allclose(np.asarray(got.qpos)[~low], np.asarray(first.qpos)[~low], rtol=1e-6, atol=1e-6)
+    moved = np.abs(np.asarray(got.qpos)[low] - np.asarray(first.qpos)[low]).max(axis=1)
+    assert (moved > 1e-3).all()  # each low draw was replaced
+    # with a single draw allowed, nothing is redrawn
+    once = jax.vmap(lambda k: catch.catchable_release(k, profile, height, draws=1))(keys)
+    np.testing.assert_allclose(np.asarray(once.qvel), np.asarray(first.qvel), rtol=1e-6, atol=1e-6)
+
+
 def test_velocity_law_against_the_paper_formula():
     rng = np.random.default_rng(np.random.SeedSequence().entropy)
     d = rng.uniform(0.0, 1.5, 200)
