@@ -150,13 +150,12 @@ def time_to_lt(config: train.Config, target: float, fine_tune_epochs: int = 0) -
             stages.append(config._replace(out=os.path.join(out, "fine_tune"), epochs=fine_tune_epochs,
                                           init_from=os.path.join(stages[0].out, "best.npz"), **FINE_TUNE))
         start = time.perf_counter()
-        done_epochs, best, stage_epochs = 0, {"val_leading_time_s": -1.0}, []
+        best, stage_epochs = {"val_leading_time_s": -1.0}, []
         for stage in stages:
             row = train.run(stage, progress=False, target_lt_s=target)
             found = checkpoint.read_meta(os.path.join(stage.out, "best.npz"))["validation"]
             if found["val_leading_time_s"] > best["val_leading_time_s"]:
-                best = {**found, "epoch": done_epochs + found["epoch"]}
-            done_epochs += row.get("epoch", 0)
+                best = {**found, "epoch": sum(stage_epochs) + found["epoch"]}
             stage_epochs.append(row.get("epoch", 0))
             if row.get("val_leading_time_s", -1.0) >= target:
                 break
@@ -164,7 +163,7 @@ def time_to_lt(config: train.Config, target: float, fine_tune_epochs: int = 0) -
     reached = row.get("val_leading_time_s", -1.0) >= target
     return {"impl": "jaxnae", "kind": "time_to_lt", "model": config.model, "device": jax.devices()[0].platform,
             "target_s": target, "reached_s": elapsed if reached else None, "wall_s": elapsed,
-            "epochs": done_epochs, "stage_epochs": stage_epochs, "val_leading_time_s": row.get("val_leading_time_s"),
+            "epochs": sum(stage_epochs), "stage_epochs": stage_epochs, "val_leading_time_s": row.get("val_leading_time_s"),
             "best_val_leading_time_s": best["val_leading_time_s"],
             "best_val_leading_time_stay_s": best["val_leading_time_stay_s"], "best_epoch": best["epoch"]}
 
