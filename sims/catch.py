@@ -79,7 +79,9 @@ class CatchConfig(NamedTuple):
     disc about it, m. reach_radius: interception points farther than this from the aim centre are
     unreachable (the arm's IK converges on ~99% of the ball of 0.3 m, measured). base_offset: (3,) the
     arm's base from the aim centre, m. tilt: the basket's opening tilted from vertical towards the thrower,
-    rad. k (1/m), v_max (m/s), law_power: the velocity law v = tanh(k d^p / 2) v_max (p = 1: d is the
+    rad. align: the fraction of the way the opening turns from that fixed tilt to face the predicted arrival
+    direction at the interception point (0: fixed; the paper's robot optimised position only), capped at
+    max_tilt from vertical, rad (``opening_axis``). k (1/m), v_max (m/s), law_power: the velocity law v = tanh(k d^p / 2) v_max (p = 1: d is the
     distance; the paper's text writes d = |p_cur - p_tar|^2, i.e. p = 2). perception_latency,
     control_latency: frames. latch_lead: s before the interception time at which the target stops moving.
     min_frames: frames observed before a prediction is used. horizon: predicted frames. frames: frames per
@@ -91,6 +93,8 @@ class CatchConfig(NamedTuple):
     reach_radius: float = 0.3
     base_offset: tuple = (0.4, 0.0, -0.5)
     tilt: float = float(np.radians(25.0))
+    align: float = 0.0
+    max_tilt: float = float(np.radians(45.0))
     k: float = 12.0
     v_max: float = 1.85
     law_power: float = 1.0
@@ -222,15 +226,34 @@ class World(NamedTuple):
 
 def _descending_crossing(times, points, height):
     """First time the positions (MuJoCo, z up) come down through z = height after their apex:
-    (hit, time, point) via ``jaxnae.intercept`` (a half-space below the plane; samples before the apex are
-    lifted above it so that the way up does not count)."""
+    (hit, time, point, velocity) via ``jaxnae.intercept`` (a half-space below the plane; samples before the
+    apex are lifted above it so that the way up does not count). velocity (3,), m/s: that of the segment
+    that crosses (finite even without a hit)."""
     apex = jnp.argmax(points[:, 2])
     before = jnp.arange(points.shape[0]) < apex
     lifted = points.at[:, 2].set(jnp.where(before, jnp.maximum(points[:, 2], height + 1.0), points[:, 2]))
     plane = intercept.Plane(jnp.array([0.0, 0.0, height], points.dtype), jnp.array([0.0, 0.0, 1.0], points.dtype))
     c = intercept.first_crossing(plane, times, lifted)
     hit = c.hit & (c.index > 0) & (points[apex, 2] > height)
-    return hit, c.time, c.point
+    j = jnp.clip(c.index, 1, points.shape[0] - 1)
+    velocity = (points[j] - points[j - 1]) / jnp.maximum(times[j] - times[j - 1], 1e-6)
+    return hit, c.time, c.point, velocity
+
+
+def opening_axis(config: CatchConfig, velocity):
+    """(3,) unit opening direction of the basket for an object arriving with ``velocity`` (3,) m/s (MuJoCo
+    world, z up): the fixed opening ``basket_axis(config)`` turned the fraction ``config.align`` of the way
+    towards the arriving object (-velocity; a normalised blend), then tipped back so that it leans at most
+    ``config.max_tilt`` from vertical (a basket on its side would not hold what it caught)."""
+    fixed = jnp.asarray(basket_axis(config), velocity.dtype)
+    facing = -velocity / jnp.maximum(jnp.linalg.norm(velocity), 1e-6)
+    blend = (1.0 - config.align) * fixed + config.align * facing
+    blend = blend / jnp.maximum(jnp.linalg.norm(blend), 1e-6)
+    horizontal = blend.at[2].set(0.0)
+    h = jnp.linalg.norm(horizontal)
+    cap = jnp.asarray(config.max_tilt, velocity.dtype)
+    capped = jnp.concatenate([jnp.sin(cap) * horizontal[:2] / jnp.maximum(h, 1e-6), jnp.cos(cap)[None]])
+    return jnp.where(jnp.arctan2(h, blend[2]) > cap, capped, blend)
 
 
 RELEASE_DRAWS = 8  # draws of a release at most, for one that can reach the catch height
@@ -273,7 +296,7 @@ def make_world(scene_arrays, key) -> World:
     pos = jnp.concatenate([qpos0[None, :3], pos])
     times = jnp.arange(frames) * FRAME_DT
     aim_c = jnp.asarray(config.aim_centre, pos.dtype)
-    hit, t_cross, p_cross = _descending_crossing(times, pos, aim_c[2])
+    hit, t_cross, p_cross, _ = _descending_crossing(times, pos, aim_c[2])
     u = jax.random.uniform(k_aim, (2,))
     r, phi = config.aim_radius * jnp.sqrt(u[0]), 2 * jnp.pi * u[1]
     aim = aim_c[:2] + r * jnp.stack([jnp.cos(phi), jnp.sin(phi)])
@@ -464,6 +487,7 @@ class Carry(NamedTuple):
     cmd: jax.Array  # (Lc+1, 6) rad/s, commands in flight (oldest first)
     target: jax.Array  # (3,) m, MuJoCo world
     target_time: jax.Array  # () s
+    target_axis: jax.Array  # (3,) the basket's opening at the target (MuJoCo world)
     have: jax.Array  # () bool, a target exists
     latched: jax.Array  # () bool, target held
     q_ik: jax.Array  # (6,) rad, the IK solution for the target (warm start)
@@ -503,17 +527,19 @@ def frame_step(scene_arrays, predictor_fns, pparams, world: World, carry: Carry,
     pts_mj = jnp.concatenate([p_obs[None], points]) @ jnp.asarray(C_DATA, dt_)
     all_t = jnp.concatenate([t_obs[None], times.astype(dt_)])
     aim = jnp.asarray(config.aim_centre, dt_)
-    hit, t_hit, p_hit = _descending_crossing(all_t, pts_mj, aim[2])
+    hit, t_hit, p_hit, v_hit = _descending_crossing(all_t, pts_mj, aim[2])
+    axis_hit = opening_axis(config, v_hit) if config.align > 0 else axis_tar
     reach = intercept.inside(intercept.Sphere(aim, jnp.asarray(config.reach_radius, dt_)), p_hit)
     feasible = valid & hit & reach & (t_hit > t_now) & jnp.all(jnp.isfinite(p_hit))
     update = feasible & ~carry.latched
     target = jnp.where(update, p_hit, carry.target)
     target_time = jnp.where(update, t_hit, carry.target_time)
+    target_axis = jnp.where(update, axis_hit, carry.target_axis)
     have = carry.have | update
     latched = carry.latched | (have & (target_time - t_now <= config.latch_lead))
     # IK and the velocity law
     q = d.qpos[7:13]
-    q_ik, _ = ur5.ik(carry.q_ik, target, axis_tar, arm, iters=config.ik_iters)
+    q_ik, _ = ur5.ik(carry.q_ik, target, target_axis, arm, iters=config.ik_iters)
     q_ik = jnp.where(have, q_ik, carry.q_ik)
     centre, axis = ur5.basket_pose(q, arm)
     dist = jnp.linalg.norm(target - centre)
@@ -525,7 +551,8 @@ def frame_step(scene_arrays, predictor_fns, pparams, world: World, carry: Carry,
     d = physics_frame(model, world.aero, d, cmd[0])
     centre, axis = ur5.basket_pose(d.qpos[7:13], arm)
     rec = Record(d.qpos[:3], d.qvel[:3], centre, axis, target, have, latched, d.qpos)
-    return Carry(d, pred, obs_t, obs_p, obs_ok, seen, cmd, target, target_time, have, latched, q_ik), rec
+    return (Carry(d, pred, obs_t, obs_p, obs_ok, seen, cmd, target, target_time, target_axis, have, latched,
+                  q_ik), rec)
 
 
 def world_model(model: mjx.Model, world: World, params, ranges) -> mjx.Model:
@@ -566,7 +593,7 @@ def episode(scene_arrays, predictor_fns, pparams, world: World, q_home, params, 
     lp, lc = config.perception_latency, config.control_latency
     carry = Carry(d, p_init(pparams, world), jnp.zeros(lp + 1), jnp.zeros((lp + 1, 3)),
                   jnp.zeros(lp + 1, bool), jnp.zeros((), jnp.int32), jnp.zeros((lc + 1, 6)),
-                  jnp.asarray(config.aim_centre, jnp.float32), jnp.zeros(()), jnp.array(False),
+                  jnp.asarray(config.aim_centre, jnp.float32), jnp.zeros(()), axis_tar, jnp.array(False),
                   jnp.array(False), q_home)
     scene_arrays = (model, config, arm, axis_tar)
     _, rec = jax.lax.scan(lambda c, k: frame_step(scene_arrays, predictor_fns, pparams, world, c, k),
@@ -729,7 +756,15 @@ def main(argv=None) -> None:
     ap.add_argument("--video", metavar="OUT.mp4", help="also render the first --video-n worlds of each predictor "
                     "(OUT_<predictor>.mp4; MUJOCO_GL=egl and imageio-ffmpeg, the [catch] extra)")
     ap.add_argument("--video-n", type=int, default=6)
+    ap.add_argument("--align", type=float, default=CatchConfig().align,
+                    help="turn the basket's opening this fraction of the way to face the predicted arrival "
+                    "direction (0: the fixed tilt)")
+    ap.add_argument("--max-tilt-deg", type=float, default=float(np.degrees(CatchConfig().max_tilt)),
+                    help="the aligned opening leans at most this far from vertical, degrees")
     args = ap.parse_args(argv)
+    if not 0.0 <= args.align <= 1.0:
+        ap.error(f"--align {args.align}: must be in [0, 1]")
+    config = CatchConfig(align=args.align, max_tilt=float(np.radians(args.max_tilt_deg)))
     result = {}
     if os.path.exists(args.json):
         with open(args.json) as f:
@@ -742,7 +777,7 @@ def main(argv=None) -> None:
     for name in args.predictor:
         t0 = time.time()
         summary, outcomes, scene, kept = catch_rate(
-            args.object, name, args.n, args.seed, args.chunk, checkpoint=args.checkpoint,
+            args.object, name, args.n, args.seed, args.chunk, config=config, checkpoint=args.checkpoint,
             keep=args.video_n if args.video else 0,
             on_chunk=lambda done, name=name: write(name, {**summarize(done), "complete": False}))
         if args.video:

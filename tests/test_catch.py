@@ -57,13 +57,57 @@ def test_descending_crossing_on_an_analytic_parabola():
     p0, v0, h = np.array([0.0, 0.0, 1.0]), np.array([5.0, rng.uniform(-0.5, 0.5), 4.5]), 1.3
     t = np.arange(150) / 120.0
     pts = p0 + v0 * t[:, None] + 0.5 * np.array([0.0, 0.0, -9.81]) * t[:, None] ** 2
-    hit, tc, pc = catch._descending_crossing(jnp.asarray(t), jnp.asarray(pts), h)
+    hit, tc, pc, _ = catch._descending_crossing(jnp.asarray(t), jnp.asarray(pts), h)
     t_exact = (v0[2] + np.sqrt(v0[2] ** 2 - 2 * 9.81 * (h - p0[2]))) / 9.81  # the later root
     assert bool(hit)
     np.testing.assert_allclose(float(tc), t_exact, atol=2e-4)
     np.testing.assert_allclose(np.asarray(pc), p0 + v0 * t_exact + [0, 0, -0.5 * 9.81 * t_exact**2], atol=2e-3)
-    hit_high, _, _ = catch._descending_crossing(jnp.asarray(t), jnp.asarray(pts), 3.0)  # above the apex
+    hit_high, _, _, _ = catch._descending_crossing(jnp.asarray(t), jnp.asarray(pts), 3.0)  # above the apex
     assert not bool(hit_high)
+
+
+def test_velocity_at_the_crossing_on_an_analytic_parabola():
+    rng = np.random.default_rng(np.random.SeedSequence().entropy)
+    p0, v0, h = np.array([0.0, 0.0, 1.0]), np.array([5.0, rng.uniform(-0.5, 0.5), rng.uniform(3.5, 5.0)]), 1.3
+    t = np.arange(150) / 120.0
+    g = np.array([0.0, 0.0, -9.81])
+    pts = p0 + v0 * t[:, None] + 0.5 * g * t[:, None] ** 2
+    _, tc, _, vel = catch._descending_crossing(jnp.asarray(t), jnp.asarray(pts), h)
+    # the chord of one 1/120 s segment: within g dt / 2 of the velocity at the crossing
+    np.testing.assert_allclose(np.asarray(vel), v0 + g * float(tc), atol=0.5 * 9.81 / 120 + 1e-4)
+    assert np.asarray(vel)[2] < -1.0  # on the way down
+
+
+def _tilt_and_azimuth(u):
+    return np.degrees(np.arctan2(np.hypot(u[0], u[1]), u[2])), np.degrees(np.arctan2(u[1], u[0]))
+
+
+def test_opening_axis_faces_the_arriving_object_within_the_tilt_cap():
+    rng = np.random.default_rng(np.random.SeedSequence().entropy)
+    fixed = catch.basket_axis(catch.CatchConfig())
+    for _ in range(20):
+        heading, descent, speed = rng.uniform(-40, 40), rng.uniform(10, 80), rng.uniform(3, 8)  # deg, deg, m/s
+        h, d = np.radians(heading), np.radians(descent)
+        v = speed * np.array([np.cos(d) * np.cos(h), np.cos(d) * np.sin(h), -np.sin(d)])
+        vj = jnp.asarray(v, jnp.float32)
+        # align 0: the fixed opening, whatever the arrival
+        np.testing.assert_allclose(np.asarray(catch.opening_axis(catch.CatchConfig(align=0.0), vj)), fixed,
+                                   atol=1e-6)
+        # align 1: facing the object (-v), unless that leans more than max_tilt from vertical: then the cap,
+        # in the object's azimuth
+        cap = rng.uniform(30, 70)
+        got = np.asarray(catch.opening_axis(catch.CatchConfig(align=1.0, max_tilt=float(np.radians(cap))), vj))
+        np.testing.assert_allclose(np.linalg.norm(got), 1.0, atol=1e-6)
+        tilt, az = _tilt_and_azimuth(got)
+        want_tilt = 90.0 - descent  # -v leans (90 - descent) from vertical, towards the thrower
+        np.testing.assert_allclose(tilt, min(want_tilt, cap), atol=1e-3)
+        np.testing.assert_allclose(az, heading + 180.0 if heading < 0 else heading - 180.0, atol=1e-3)
+        if want_tilt < cap:
+            np.testing.assert_allclose(got, -v / speed, atol=1e-6)
+        # align 1/2: in between (a normalised blend of the two unit vectors, before any cap)
+        half = np.asarray(catch.opening_axis(catch.CatchConfig(align=0.5, max_tilt=np.pi / 2), vj))
+        want = fixed - v / speed
+        np.testing.assert_allclose(half, want / np.linalg.norm(want), atol=1e-6)
 
 
 @pytest.fixture(scope="module")
