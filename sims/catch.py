@@ -39,9 +39,10 @@ radius from where the object really came down), ``rim`` (basket and target right
 the rim/walls without entering).
 
 CLI: ``python -m sims.catch --object banana --predictor nae_df --n 4096 --json OUT.json``; OUT.json is
-``{"<predictor>": {"success_rate": r, "ci95": [lo, hi], "n": n, "failures": {"<cause>": count}, "complete": c}}``,
-rewritten (atomically) after every chunk: ``complete`` is false while (or if a stopped run left) only the first
-``n`` of ``--n`` worlds are counted.
+``{"<predictor>": {"success_rate": r, "ci95": [lo, hi], "n": n, "failures": {"<cause>": count}, "complete": c,
+"align": a, "max_tilt_deg": m}}``, rewritten (atomically) after every chunk: ``complete`` is false while (or if
+a stopped run left) only the first ``n`` of ``--n`` worlds are counted; ``align``, ``max_tilt_deg``: the
+basket's pose rule of ``--align`` / ``--max-tilt-deg`` (files written before they existed lack them: align 0).
 """
 from __future__ import annotations
 
@@ -81,8 +82,9 @@ class CatchConfig(NamedTuple):
     arm's base from the aim centre, m. tilt: the basket's opening tilted from vertical towards the thrower,
     rad. align: the fraction of the way the opening turns from that fixed tilt to face the predicted arrival
     direction at the interception point (0: fixed; the paper's robot optimised position only), capped at
-    max_tilt from vertical, rad (``opening_axis``). k (1/m), v_max (m/s), law_power: the velocity law v = tanh(k d^p / 2) v_max (p = 1: d is the
-    distance; the paper's text writes d = |p_cur - p_tar|^2, i.e. p = 2). perception_latency,
+    max_tilt from vertical, rad (``opening_axis``). k (1/m), v_max (m/s), law_power: the velocity law
+    v = tanh(k d^p / 2) v_max (p = 1: d is the distance; the paper's text writes d = |p_cur - p_tar|^2,
+    i.e. p = 2). perception_latency,
     control_latency: frames. latch_lead: s before the interception time at which the target stops moving.
     min_frames: frames observed before a prediction is used. horizon: predicted frames. frames: frames per
     world (1.5 s). ik_iters: warm-started IK iterations per frame. settle_speed: m/s, "rests".
@@ -765,6 +767,7 @@ def main(argv=None) -> None:
     if not 0.0 <= args.align <= 1.0:
         ap.error(f"--align {args.align}: must be in [0, 1]")
     config = CatchConfig(align=args.align, max_tilt=float(np.radians(args.max_tilt_deg)))
+    pose = {"align": args.align, "max_tilt_deg": args.max_tilt_deg}  # the basket's pose rule, kept with the rates
     result = {}
     if os.path.exists(args.json):
         with open(args.json) as f:
@@ -779,10 +782,10 @@ def main(argv=None) -> None:
         summary, outcomes, scene, kept = catch_rate(
             args.object, name, args.n, args.seed, args.chunk, config=config, checkpoint=args.checkpoint,
             keep=args.video_n if args.video else 0,
-            on_chunk=lambda done, name=name: write(name, {**summarize(done), "complete": False}))
+            on_chunk=lambda done, name=name: write(name, {**summarize(done), "complete": False, **pose}))
         if args.video:
             print("wrote", video(scene, name, kept, outcomes, args.video), flush=True)
-        write(name, {**summary, "complete": True})
+        write(name, {**summary, "complete": True, **pose})
         print(json.dumps({name: summary}), f"({time.time() - t0:.1f} s)", flush=True)
 
 

@@ -257,15 +257,24 @@ def test_cli_keeps_the_part_of_a_run_that_was_stopped(tmp_path, monkeypatch):
     out = tmp_path / "catch.json"
     out.write_text('{"oracle": {"n": 1}}')
 
-    def stopped_after_two_chunks(*args, on_chunk=None, **kwargs):
+    seen = {}
+
+    def stopped_after_two_chunks(*args, on_chunk=None, config=None, **kwargs):
+        seen["config"] = config
         on_chunk(chunks[0])
         on_chunk(np.concatenate(chunks[:2]))
         raise KeyboardInterrupt  # as a time box would stop it
 
     monkeypatch.setattr(catch, "catch_rate", stopped_after_two_chunks)
     with pytest.raises(KeyboardInterrupt):
-        catch.main(["--object", "banana", "--predictor", "newton", "--n", "24", "--chunk", "8", "--json", str(out)])
+        catch.main(["--object", "banana", "--predictor", "newton", "--n", "24", "--chunk", "8", "--json", str(out),
+                    "--align", "0.5", "--max-tilt-deg", "30"])
     got = json.loads(out.read_text())
+    # the pose rule reaches the loop's config and is kept with the rates
+    assert seen["config"].align == 0.5 and seen["config"].max_tilt == pytest.approx(np.radians(30.0))
+    assert got["newton"]["align"] == 0.5 and got["newton"]["max_tilt_deg"] == 30.0
+    with pytest.raises(SystemExit):
+        catch.main(["--object", "banana", "--n", "1", "--json", str(tmp_path / "x.json"), "--align", "1.5"])
     done = np.concatenate(chunks[:2])
     assert got["oracle"] == {"n": 1}
     assert got["newton"]["complete"] is False and got["newton"]["n"] == 16
