@@ -44,8 +44,9 @@ def test_short_training_lowers_the_loss(synthetic_root, tmp_path, model):
 def test_killed_run_resumes_to_the_same_parameters(synthetic_root, tmp_path):
     # NAE: resuming is the same code for both models, and NAE-DF's compile would triple the test's time
     epochs = ["--epochs", "120", "--model", "nae"]
-    ref = subprocess.run(_cmd(synthetic_root, tmp_path / "ref", *epochs), capture_output=True, text=True)
-    assert ref.returncode == 0, ref.stderr
+    # the uninterrupted reference runs beside the run that is killed (the two share the cores: less wall time)
+    ref_err = open(tmp_path / "ref.stderr", "w")
+    ref = subprocess.Popen(_cmd(synthetic_root, tmp_path / "ref", *epochs), stdout=subprocess.DEVNULL, stderr=ref_err)
     out = tmp_path / "killed"
     proc = subprocess.Popen(_cmd(synthetic_root, out, *epochs), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     log = out / "metrics.jsonl"
@@ -54,12 +55,15 @@ def test_killed_run_resumes_to_the_same_parameters(synthetic_root, tmp_path):
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
+    ref.wait()
+    ref_err.close()
+    assert ref.returncode == 0, (tmp_path / "ref.stderr").read_text()
     done_before = checkpoint.read_meta(str(out / "last.npz"))["epoch"]
     assert 5 <= done_before < 120, "the run was not interrupted midway"
     resumed = subprocess.run(_cmd(synthetic_root, out, *epochs, "--resume"), capture_output=True, text=True)
     assert resumed.returncode == 0, resumed.stderr
     assert "resumed from" in resumed.stderr
-    for a, b in zip(_leaves(str(ref.args[ref.args.index("--out") + 1]) + "/last.npz"), _leaves(str(out / "last.npz"))):
+    for a, b in zip(_leaves(str(tmp_path / "ref" / "last.npz")), _leaves(str(out / "last.npz"))):
         np.testing.assert_array_equal(a, b)
     for a, b in zip(_leaves(str(tmp_path / "ref" / "best.npz")), _leaves(str(out / "best.npz"))):
         np.testing.assert_array_equal(a, b)
