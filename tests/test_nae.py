@@ -87,7 +87,9 @@ def test_teacher_forced_known_acceleration_start(x64):
             start = np.concatenate([p, v, np.zeros(3)])
         else:
             start = states[i]
-        np.testing.assert_allclose(np.asarray(out.state[i]), _numpy_step(start, accel[i], dts[i]), atol=1e-9)
+        # atol: the (p, v) come from a least-squares fit over 3-5 frames 8 ms apart of random states (|v| up to
+        # ~40 m/s), which turns float64 rounding into up to ~2e-9 m (measured); a wrong start is off by > 1e-2
+        np.testing.assert_allclose(np.asarray(out.state[i]), _numpy_step(start, accel[i], dts[i]), atol=1e-7)
     causal = nae.teacher_forced(params, jnp.asarray(states), jnp.asarray(dts))
     np.testing.assert_allclose(causal.state[:, 6:9], accel)  # the network is the same; only the start moved
     assert np.abs(np.asarray(causal.state[3:, :6]) - np.asarray(out.state[3:, :6])).max() > 1e-2
