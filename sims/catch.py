@@ -84,8 +84,8 @@ class CatchConfig(NamedTuple):
     direction at the interception point (0: fixed; the paper's robot optimised position only), capped at
     max_tilt from vertical, rad (``opening_axis``). k (1/m), v_max (m/s), law_power: the velocity law
     v = tanh(k d^p / 2) v_max (p = 1: d is the distance; the paper's text writes d = |p_cur - p_tar|^2,
-    i.e. p = 2). perception_latency,
-    control_latency: frames. latch_lead: s before the interception time at which the target stops moving.
+    i.e. p = 2). perception_latency, control_latency: frames. latch_lead: s before the interception time at
+    which the target stops moving.
     min_frames: frames observed before a prediction is used. horizon: predicted frames. frames: frames per
     world (1.5 s). ik_iters: warm-started IK iterations per frame. settle_speed: m/s, "rests".
     """
