@@ -82,7 +82,10 @@ class CatchConfig(NamedTuple):
     arm's base from the aim centre, m. tilt: the basket's opening tilted from vertical towards the thrower,
     rad. align: the fraction of the way the opening turns from that fixed tilt to face the predicted arrival
     direction at the interception point (0: fixed; the paper's robot optimised position only), capped at
-    max_tilt from vertical, rad (``opening_axis``). k (1/m), v_max (m/s), law_power: the velocity law
+    max_tilt from vertical, rad (``opening_axis``). follow: a cushioning motion, m: from ``follow_lead`` s
+    before the predicted arrival the arm is sent ``follow`` m past the interception point along the
+    predicted arrival velocity's horizontal direction, so that the basket moves with the object as it
+    lands (``follow_point``; 0: the paper's basket, held still at the point). k (1/m), v_max (m/s), law_power: the velocity law
     v = tanh(k d^p / 2) v_max (p = 1: d is the distance; the paper's text writes d = |p_cur - p_tar|^2,
     i.e. p = 2). perception_latency, control_latency: frames. latch_lead: s before the interception time at
     which the target stops moving.
@@ -97,6 +100,8 @@ class CatchConfig(NamedTuple):
     tilt: float = float(np.radians(25.0))
     align: float = 0.0
     max_tilt: float = float(np.radians(45.0))
+    follow: float = 0.0
+    follow_lead: float = 0.0
     k: float = 12.0
     v_max: float = 1.85
     law_power: float = 1.0
@@ -256,6 +261,18 @@ def opening_axis(config: CatchConfig, velocity):
     cap = jnp.asarray(config.max_tilt, velocity.dtype)
     capped = jnp.concatenate([jnp.sin(cap) * horizontal[:2] / jnp.maximum(h, 1e-6), jnp.cos(cap)[None]])
     return jnp.where(jnp.arctan2(h, blend[2]) > cap, capped, blend)
+
+
+def follow_point(config: CatchConfig, target, target_time, velocity, t_now):
+    """(3,) m, the point the arm is sent to at time t_now (s): the interception point ``target`` (3,) until
+    ``config.follow_lead`` s before ``target_time``, then ``config.follow`` m past it along the horizontal
+    direction of the predicted arrival ``velocity`` (3,) m/s (MuJoCo world, z up; no shift if that has no
+    horizontal part)."""
+    horizontal = velocity.at[2].set(0.0)
+    h = jnp.linalg.norm(horizontal)
+    shift = config.follow * horizontal / jnp.maximum(h, 1e-6) * (h > 1e-6)
+    on = t_now >= target_time - config.follow_lead
+    return target + jnp.where(on, shift, 0.0)
 
 
 RELEASE_DRAWS = 8  # draws of a release at most, for one that can reach the catch height
@@ -490,6 +507,7 @@ class Carry(NamedTuple):
     target: jax.Array  # (3,) m, MuJoCo world
     target_time: jax.Array  # () s
     target_axis: jax.Array  # (3,) the basket's opening at the target (MuJoCo world)
+    target_velocity: jax.Array  # (3,) m/s, the predicted arrival velocity at the target (MuJoCo world)
     have: jax.Array  # () bool, a target exists
     latched: jax.Array  # () bool, target held
     q_ik: jax.Array  # (6,) rad, the IK solution for the target (warm start)
@@ -537,14 +555,16 @@ def frame_step(scene_arrays, predictor_fns, pparams, world: World, carry: Carry,
     target = jnp.where(update, p_hit, carry.target)
     target_time = jnp.where(update, t_hit, carry.target_time)
     target_axis = jnp.where(update, axis_hit, carry.target_axis)
+    target_velocity = jnp.where(update, v_hit, carry.target_velocity)
     have = carry.have | update
     latched = carry.latched | (have & (target_time - t_now <= config.latch_lead))
     # IK and the velocity law
     q = d.qpos[7:13]
-    q_ik, _ = ur5.ik(carry.q_ik, target, target_axis, arm, iters=config.ik_iters)
+    goal = follow_point(config, target, target_time, target_velocity, t_now) if config.follow else target
+    q_ik, _ = ur5.ik(carry.q_ik, goal, target_axis, arm, iters=config.ik_iters)
     q_ik = jnp.where(have, q_ik, carry.q_ik)
     centre, axis = ur5.basket_pose(q, arm)
-    dist = jnp.linalg.norm(target - centre)
+    dist = jnp.linalg.norm(goal - centre)
     speed = approach_speed(dist, config.k, config.v_max, config.law_power)
     qdot = (q_ik - q) * speed / jnp.maximum(dist, 1e-4)
     qdot = qdot / jnp.maximum(1.0, jnp.max(jnp.abs(qdot)) / ur5.JOINT_SPEED)
@@ -553,8 +573,8 @@ def frame_step(scene_arrays, predictor_fns, pparams, world: World, carry: Carry,
     d = physics_frame(model, world.aero, d, cmd[0])
     centre, axis = ur5.basket_pose(d.qpos[7:13], arm)
     rec = Record(d.qpos[:3], d.qvel[:3], centre, axis, target, have, latched, d.qpos)
-    return (Carry(d, pred, obs_t, obs_p, obs_ok, seen, cmd, target, target_time, target_axis, have, latched,
-                  q_ik), rec)
+    return (Carry(d, pred, obs_t, obs_p, obs_ok, seen, cmd, target, target_time, target_axis, target_velocity,
+                  have, latched, q_ik), rec)
 
 
 def world_model(model: mjx.Model, world: World, params, ranges) -> mjx.Model:
@@ -595,8 +615,8 @@ def episode(scene_arrays, predictor_fns, pparams, world: World, q_home, params, 
     lp, lc = config.perception_latency, config.control_latency
     carry = Carry(d, p_init(pparams, world), jnp.zeros(lp + 1), jnp.zeros((lp + 1, 3)),
                   jnp.zeros(lp + 1, bool), jnp.zeros((), jnp.int32), jnp.zeros((lc + 1, 6)),
-                  jnp.asarray(config.aim_centre, jnp.float32), jnp.zeros(()), axis_tar, jnp.array(False),
-                  jnp.array(False), q_home)
+                  jnp.asarray(config.aim_centre, jnp.float32), jnp.zeros(()), axis_tar, jnp.zeros(3),
+                  jnp.array(False), jnp.array(False), q_home)
     scene_arrays = (model, config, arm, axis_tar)
     _, rec = jax.lax.scan(lambda c, k: frame_step(scene_arrays, predictor_fns, pparams, world, c, k),
                           carry, jnp.arange(config.frames))
@@ -763,11 +783,22 @@ def main(argv=None) -> None:
                     "direction (0: the fixed tilt)")
     ap.add_argument("--max-tilt-deg", type=float, default=float(np.degrees(CatchConfig().max_tilt)),
                     help="the aligned opening leans at most this far from vertical, degrees")
+    ap.add_argument("--follow", type=float, default=CatchConfig().follow, metavar="M",
+                    help="cushioning: send the basket this far past the interception point along the object's "
+                    "horizontal arrival direction, m (0: held still, the paper's)")
+    ap.add_argument("--follow-lead", type=float, default=CatchConfig().follow_lead, metavar="S",
+                    help="start that motion this long before the predicted arrival, s")
     args = ap.parse_args(argv)
     if not 0.0 <= args.align <= 1.0:
         ap.error(f"--align {args.align}: must be in [0, 1]")
-    config = CatchConfig(align=args.align, max_tilt=float(np.radians(args.max_tilt_deg)))
-    pose = {"align": args.align, "max_tilt_deg": args.max_tilt_deg}  # the basket's pose rule, kept with the rates
+    if not (0.0 <= args.follow <= CatchConfig().reach_radius and 0.0 <= args.follow_lead <= 0.5):
+        ap.error(f"--follow {args.follow} --follow-lead {args.follow_lead}: need 0 <= M <= "
+                 f"{CatchConfig().reach_radius} m and 0 <= S <= 0.5 s")
+    config = CatchConfig(align=args.align, max_tilt=float(np.radians(args.max_tilt_deg)), follow=args.follow,
+                         follow_lead=args.follow_lead)
+    # the basket's pose and motion rules, kept with the rates
+    pose = {"align": args.align, "max_tilt_deg": args.max_tilt_deg, "follow": args.follow,
+            "follow_lead": args.follow_lead}
     result = {}
     if os.path.exists(args.json):
         with open(args.json) as f:

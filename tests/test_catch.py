@@ -110,6 +110,26 @@ def test_opening_axis_faces_the_arriving_object_within_the_tilt_cap():
         np.testing.assert_allclose(half, want / np.linalg.norm(want), atol=1e-6)
 
 
+def test_follow_point_moves_past_the_target_along_the_horizontal_arrival():
+    rng = np.random.default_rng(np.random.SeedSequence().entropy)
+    for _ in range(20):
+        follow, lead = rng.uniform(0.02, 0.3), rng.uniform(0.0, 0.05)
+        config = catch.CatchConfig(follow=follow, follow_lead=lead)
+        target, v = rng.normal(size=3), rng.normal(size=3) * 4.0
+        t_hit = rng.uniform(0.5, 1.0)
+        args = (jnp.asarray(target, jnp.float32), jnp.float32(t_hit), jnp.asarray(v, jnp.float32))
+        before = np.asarray(catch.follow_point(config, *args, jnp.float32(t_hit - lead - 0.02)))
+        after = np.asarray(catch.follow_point(config, *args, jnp.float32(t_hit - lead + 0.01)))
+        np.testing.assert_allclose(before, target, atol=1e-6)  # still the interception point
+        h = np.array([v[0], v[1], 0.0])
+        np.testing.assert_allclose(after, target + follow * h / np.linalg.norm(h), atol=1e-5)
+        assert abs(after[2] - target[2]) < 1e-6  # the shift is horizontal: the basket stays at the catch height
+    # a vertical arrival has no direction to follow: the point stays
+    still = catch.follow_point(catch.CatchConfig(follow=0.2), jnp.zeros(3), jnp.float32(0.5),
+                               jnp.array([0.0, 0.0, -5.0]), jnp.float32(1.0))
+    np.testing.assert_allclose(np.asarray(still), 0.0, atol=1e-7)
+
+
 @pytest.fixture(scope="module")
 def three_catches():
     config = catch.CatchConfig()  # the full 1.5 s: a slow, high throw may not come down within a shorter episode
@@ -268,13 +288,16 @@ def test_cli_keeps_the_part_of_a_run_that_was_stopped(tmp_path, monkeypatch):
     monkeypatch.setattr(catch, "catch_rate", stopped_after_two_chunks)
     with pytest.raises(KeyboardInterrupt):
         catch.main(["--object", "banana", "--predictor", "newton", "--n", "24", "--chunk", "8", "--json", str(out),
-                    "--align", "0.5", "--max-tilt-deg", "30"])
+                    "--align", "0.5", "--max-tilt-deg", "30", "--follow", "0.12", "--follow-lead", "0.03"])
     got = json.loads(out.read_text())
-    # the pose rule reaches the loop's config and is kept with the rates
+    # the pose and motion rules reach the loop's config and are kept with the rates
     assert seen["config"].align == 0.5 and seen["config"].max_tilt == pytest.approx(np.radians(30.0))
+    assert seen["config"].follow == 0.12 and seen["config"].follow_lead == 0.03
     assert got["newton"]["align"] == 0.5 and got["newton"]["max_tilt_deg"] == 30.0
-    with pytest.raises(SystemExit):
-        catch.main(["--object", "banana", "--n", "1", "--json", str(tmp_path / "x.json"), "--align", "1.5"])
+    assert got["newton"]["follow"] == 0.12 and got["newton"]["follow_lead"] == 0.03
+    for bad in (["--align", "1.5"], ["--follow", "-0.1"], ["--follow", "0.1", "--follow-lead", "2"]):
+        with pytest.raises(SystemExit):
+            catch.main(["--object", "banana", "--n", "1", "--json", str(tmp_path / "x.json"), *bad])
     done = np.concatenate(chunks[:2])
     assert got["oracle"] == {"n": 1}
     assert got["newton"]["complete"] is False and got["newton"]["n"] == 16
