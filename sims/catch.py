@@ -40,9 +40,11 @@ the rim/walls without entering).
 
 CLI: ``python -m sims.catch --object banana --predictor nae_df --n 4096 --json OUT.json``; OUT.json is
 ``{"<predictor>": {"success_rate": r, "ci95": [lo, hi], "n": n, "failures": {"<cause>": count}, "complete": c,
-"align": a, "max_tilt_deg": m}}``, rewritten (atomically) after every chunk: ``complete`` is false while (or if
-a stopped run left) only the first ``n`` of ``--n`` worlds are counted; ``align``, ``max_tilt_deg``: the
-basket's pose rule of ``--align`` / ``--max-tilt-deg`` (files written before they existed lack them: align 0).
+"align": a, "max_tilt_deg": m, "follow": f, "follow_lead": l}}``, rewritten (atomically) after every chunk:
+``complete`` is false while (or if a stopped run left) only the first ``n`` of ``--n`` worlds are counted;
+``align``, ``max_tilt_deg``: the basket's pose rule of ``--align`` / ``--max-tilt-deg``; ``follow``,
+``follow_lead``: its cushioning motion of ``--follow`` / ``--follow-lead`` (files written before these keys
+existed lack them: align 0, follow 0).
 """
 from __future__ import annotations
 
