@@ -140,7 +140,8 @@ FIT_FRAMES = 20
 
 
 def release_vector(t: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """(x0, z0, y0, y_end, vx, vh, vy) of one real throw, signed so that the throw runs along +z.
+    """(x0, z0, y0, y_end, vx, vh, vy, s) of one real throw: z0, vh signed so that the throw runs along +z
+    (s = +-1, its direction along z); x0, vx as recorded.
 
     Release position and velocity are a least-squares fit of p0 + v t + g t^2 / 2 to the first
     ``FIT_FRAMES`` frames (gravity fixed, as the Newton baseline)."""
@@ -149,13 +150,24 @@ def release_vector(t: np.ndarray, p: np.ndarray) -> np.ndarray:
     basis = np.stack([np.ones_like(tt), tt], 1)
     (p0, v0), *_ = np.linalg.lstsq(basis, y, rcond=None)
     s = np.sign(v0[2]) or 1.0
-    return np.array([p0[0], p0[2] * s, p0[1], p[-1, 1], v0[0], v0[2] * s, v0[1]])
+    return np.array([p0[0], p0[2] * s, p0[1], p[-1, 1], v0[0], v0[2] * s, v0[1], s])
 
 
 def release_profile(trajs: list) -> tuple:
-    """(mean (7,), lower Cholesky factor (7, 7)) of the release vectors of real trajectories."""
+    """(mean (7,), lower Cholesky factor (7, 7), lateral centre m) of the release vectors of real
+    trajectories (``sims.throws.Profile``).
+
+    A throw along -z is taken as one along +z turned by 180 deg about the vertical line X = c, Z = 0, with
+    c the mean lateral start over all throws: its lateral start becomes c - (x0 - c) and its lateral velocity
+    -vx. The throwers stood off the z axis (the banana's +z throws start at X = 0.06 m and move at +2.0 m/s
+    across, its -z throws start at 1.59 m and move at -2.2 m/s), so one Gaussian over the unsigned values
+    would put most simulated throws between the two, where no real throw is."""
     rows = np.array([release_vector(t, p) for t, p in trajs])
-    return rows.mean(0), np.linalg.cholesky(np.cov(rows.T))
+    s, centre = rows[:, 7], float(rows[:, 0].mean())
+    rows = rows[:, :7].copy()
+    rows[:, 0] = centre + s * (rows[:, 0] - centre)
+    rows[:, 4] = s * rows[:, 4]
+    return rows.mean(0), np.linalg.cholesky(np.cov(rows.T)), centre
 
 
 def overlay_plot(object_name: str, real: list, sim: list, path: str, k: int = 25) -> None:
@@ -198,9 +210,9 @@ def main(argv=None) -> None:
     for name in args.objects:
         real = real_trajectories(name)
         if args.profiles:
-            mean, chol = release_profile(real)
+            mean, chol, centre = release_profile(real)
             fmt = lambda a: np.array2string(np.round(a, 3), separator=", ", max_line_width=200)
-            print(f'"{name}": ({fmt(mean)},\n {fmt(chol)}),')
+            print(f'"{name}": ({fmt(mean)},\n {fmt(chol)},\n lateral_centre={centre:.3f}),')
             continue
         rs = summarize(real)
         mass = track = None

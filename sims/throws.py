@@ -61,10 +61,13 @@ class Profile(NamedTuple):
 
     mean (7,), chol (7, 7): mean and lower Cholesky factor of the covariance of the release vector
     (x0 lateral start m, z0 start along the throw m (negative: behind the origin), y0 start height m,
-    y_end height of the last frame m, vx lateral m/s, vh along the throw m/s, vy vertical m/s), measured on
-    the dev data by ``python -m sims.fidelity --profiles`` (release state = least-squares p0 + v t + g t^2/2
-    over the first 20 frames, signed so that the throw runs along +z). The joint Gaussian keeps the
-    correlations the data shows (e.g. faster throws fly lower: the thrower aims at the catcher).
+    y_end height of the last frame m, vx lateral m/s, vh along the throw m/s, vy vertical m/s) of a throw
+    along +z, measured on the dev data by ``python -m sims.fidelity --profiles`` (release state =
+    least-squares p0 + v t + g t^2/2 over the first 20 frames). A throw along -z is the same throw turned by
+    180 deg about the vertical line X = ``lateral_centre`` (m), Z = 0: z0, vh, vx and x0 - lateral_centre
+    change sign (the throwers stood off the z axis, so the lateral motion flips with the direction). The
+    joint Gaussian keeps the correlations the data shows (e.g. faster throws fly lower: the thrower aims at
+    the catcher).
     omega: (mean, std) tumbling rate at release, rad/s: the median over frames of the quaternion rate for the
     objects whose rate changes little; the release rate, fitted with the decay, for the bottle (15 -> 6
     rad/s as its water takes up angular momentum, ``sims.objects.Liquid``) and green (17 -> 12 rad/s, its
@@ -77,69 +80,70 @@ class Profile(NamedTuple):
     chol: tuple
     omega: tuple
     noise: float
+    lateral_centre: float
 
 
 PROFILES = {
     "bamboo": Profile(
-        (0.9, -2.811, 0.941, 1.252, 0.103, 6.445, 5.144),
-        ((0.304, 0, 0, 0, 0, 0, 0),
-        (-0.115, 0.362, 0, 0, 0, 0, 0),
-        (0.052, 0.155, 0.167, 0, 0, 0, 0),
-        (0.053, 0.025, -0.088, 0.277, 0, 0, 0),
-        (-0.265, -0.001, -0.019, 0.05, 0.251, 0, 0),
-        (0.02, -0.249, 0.052, 0.077, 0.13, 0.596, 0),
-        (0.002, -0.262, -0.309, 0.253, 0.009, -0.294, 0.325)),
-        (15.6, 3.2), 0.00023),
+        (0.62, -2.811, 0.941, 1.252, 0.253, 6.445, 5.144),
+        ((0.117, 0, 0, 0, 0, 0, 0),
+        (0.09, 0.369, 0, 0, 0, 0, 0),
+        (-0.001, 0.136, 0.19, 0, 0, 0, 0),
+        (0.009, 0.006, -0.047, 0.292, 0, 0, 0),
+        (-0.079, 0.049, -0.042, 0.031, 0.267, 0, 0),
+        (-0.344, -0.167, -0.034, 0.048, 0.045, 0.54, 0),
+        (0.117, -0.287, -0.279, 0.268, 0.067, -0.256, 0.323)),
+        (15.6, 3.2), 0.00023, 0.9),
     "banana": Profile(
-        (0.822, -1.914, 1.087, 1.4, -0.081, 5.55, 4.683),
-        ((0.787, 0, 0, 0, 0, 0, 0),
-        (-0.52, 0.341, 0, 0, 0, 0, 0),
-        (0.092, 0.091, 0.163, 0, 0, 0, 0),
-        (-0.086, 0.013, -0.003, 0.34, 0, 0, 0),
-        (-2.082, 0.309, -0.135, 0.003, 0.528, 0, 0),
-        (0.054, -0.267, -0.285, 0.085, -0.148, 0.67, 0),
-        (-0.337, -0.284, -0.105, 0.33, 0.102, -0.365, 0.385)),
-        (26.5, 10.6), 0.00019),
+        (0.059, -1.914, 1.087, 1.4, 2.118, 5.55, 4.683),
+        ((0.19, 0, 0, 0, 0, 0, 0),
+        (0.08, 0.616, 0, 0, 0, 0, 0),
+        (0.084, -0.038, 0.186, 0, 0, 0, 0),
+        (0.015, 0.078, -0.03, 0.34, 0, 0, 0),
+        (-0.102, -0.071, -0.069, 0.087, 0.459, 0, 0),
+        (-0.057, -0.186, -0.365, 0.077, 0.264, 0.622, 0),
+        (-0.203, 0.153, -0.274, 0.355, -0.216, -0.317, 0.439)),
+        (26.5, 10.6), 0.00019, 0.822),
     "bottle": Profile(
-        (0.87, -2.7, 1.078, 1.451, 0.138, 6.616, 4.656),
-        ((0.277, 0, 0, 0, 0, 0, 0),
-        (-0.082, 0.332, 0, 0, 0, 0, 0),
-        (0.066, 0.192, 0.123, 0, 0, 0, 0),
-        (0.006, 0.048, -0.052, 0.307, 0, 0, 0),
-        (-0.311, 0.041, 0.015, -0.033, 0.254, 0, 0),
-        (-0.01, -0.043, -0.097, 0.068, -0.036, 0.439, 0),
-        (-0.07, -0.315, -0.113, 0.254, -0.029, -0.277, 0.263)),
-        (18.0, 5.0), 0.00016),  # omega at release (not the median 7.8): see sims.objects bottle Liquid
+        (0.607, -2.7, 1.078, 1.451, 0.32, 6.616, 4.656),
+        ((0.084, 0, 0, 0, 0, 0, 0),
+        (0.029, 0.341, 0, 0, 0, 0, 0),
+        (0.012, 0.171, 0.165, 0, 0, 0, 0),
+        (-0.029, 0.048, -0.028, 0.309, 0, 0, 0),
+        (-0.016, 0.022, -0.108, -0.036, 0.259, 0, 0),
+        (-0.041, -0.036, -0.086, 0.071, -0.116, 0.425, 0),
+        (-0.071, -0.284, -0.181, 0.243, 0.042, -0.28, 0.266)),
+        (18.0, 5.0), 0.00016, 0.87),  # omega at release (not the median 7.8): see sims.objects bottle Liquid
     "gourd": Profile(
-        (0.961, -2.745, 0.778, 1.255, -0.019, 6.045, 5.52),
-        ((0.187, 0, 0, 0, 0, 0, 0),
-        (-0.005, 0.489, 0, 0, 0, 0, 0),
-        (0.035, 0.095, 0.192, 0, 0, 0, 0),
-        (0.019, 0.037, 0.006, 0.346, 0, 0, 0),
-        (-0.164, 0.015, 0.005, 0.014, 0.278, 0, 0),
-        (0.039, -0.392, 0.03, 0.172, -0.036, 0.603, 0),
-        (-0.049, -0.385, -0.294, 0.305, -0.029, -0.285, 0.431)),
-        (18.5, 4.6), 0.00014),
+        (0.898, -2.745, 0.778, 1.255, 0.022, 6.045, 5.52),
+        ((0.176, 0, 0, 0, 0, 0, 0),
+        (0.109, 0.476, 0, 0, 0, 0, 0),
+        (0.006, 0.096, 0.195, 0, 0, 0, 0),
+        (0.038, 0.029, 0.012, 0.345, 0, 0, 0),
+        (-0.166, -0.005, 0.014, 0.01, 0.277, 0, 0),
+        (-0.189, -0.359, 0.027, 0.183, 0.005, 0.593, 0),
+        (-0.026, -0.389, -0.295, 0.303, -0.038, -0.286, 0.43)),
+        (18.5, 4.6), 0.00014, 0.961),
     "green": Profile(
-        (0.922, -2.135, 1.287, 1.222, 0.15, 5.942, 4.797),
-        ((0.271, 0, 0, 0, 0, 0, 0),
-        (0.093, 0.36, 0, 0, 0, 0, 0),
-        (0.161, 0.202, 0.172, 0, 0, 0, 0),
-        (0.028, 0.005, -0.121, 0.31, 0, 0, 0),
-        (-0.272, -0.009, -0.012, 0.04, 0.441, 0, 0),
-        (-0.072, -0.399, -0.312, 0.044, -0.043, 0.514, 0),
-        (-0.218, -0.45, -0.28, 0.234, 0.048, -0.263, 0.432)),
-        (18.0, 4.2), 0.0003),  # release rate, spin-down by its angular drag (see sims.objects green)
+        (0.676, -2.135, 1.287, 1.222, 0.288, 5.942, 4.797),
+        ((0.111, 0, 0, 0, 0, 0, 0),
+        (-0.069, 0.365, 0, 0, 0, 0, 0),
+        (-0.043, 0.232, 0.202, 0, 0, 0, 0),
+        (-0.03, 0.007, -0.089, 0.32, 0, 0, 0),
+        (-0.021, -0.024, -0.052, -0.014, 0.454, 0, 0),
+        (-0.015, -0.414, -0.25, 0.085, -0.064, 0.532, 0),
+        (0.046, -0.49, -0.29, 0.239, 0.045, -0.256, 0.436)),
+        (18.0, 4.2), 0.0003, 0.922),  # release rate, spin-down by its angular drag (see sims.objects green)
     "paige": Profile(
-        (0.908, -2.849, 0.927, 1.268, 0.158, 6.872, 5.613),
-        ((0.265, 0, 0, 0, 0, 0, 0),
-        (-0.146, 0.301, 0, 0, 0, 0, 0),
-        (0.011, 0.154, 0.163, 0, 0, 0, 0),
-        (0.093, 0.046, -0.041, 0.324, 0, 0, 0),
-        (-0.308, -0.061, 0.012, 0.024, 0.362, 0, 0),
-        (0.255, -0.263, -0.11, 0.004, 0.132, 0.512, 0),
-        (0.151, -0.312, -0.215, 0.339, -0.099, -0.317, 0.272)),
-        (13.4, 5.0), 0.00022),
+        (0.689, -2.849, 0.927, 1.268, 0.248, 6.872, 5.613),
+        ((0.148, 0, 0, 0, 0, 0, 0),
+        (0.034, 0.333, 0, 0, 0, 0, 0),
+        (-0.02, 0.136, 0.177, 0, 0, 0, 0),
+        (-0.013, 0.003, 0.005, 0.342, 0, 0, 0),
+        (-0.182, 0.158, -0.007, -0.062, 0.363, 0, 0),
+        (-0.026, -0.347, -0.049, 0.053, -0.098, 0.538, 0),
+        (-0.024, -0.346, -0.196, 0.349, 0.048, -0.323, 0.279)),
+        (13.4, 5.0), 0.00022, 0.908),
 }
 TRUNC = 2.5  # release samples are normals truncated at +-TRUNC std
 
@@ -203,13 +207,14 @@ def _tnormal(key, mean_std, shape=()):
 
 def sample_release(key: jax.Array, profile: Profile) -> Release:
     """Release state of one throw: the joint Gaussian of ``profile`` (standard normals truncated at
-    +-TRUNC), random direction (+-x), a uniformly
+    +-TRUNC), random direction (+-x, the -x throws turned as ``Profile`` says), a uniformly
     random orientation and a tumbling angular velocity of random axis and magnitude ``profile.omega``."""
     ks = jax.random.split(key, 11)
     sign = jnp.where(jax.random.bernoulli(ks[0]), 1.0, -1.0)
     z = jax.random.truncated_normal(ks[1], -TRUNC, TRUNC, (7,))
     x0, z0, y0, y_end, vx, vh, vy = jnp.asarray(profile.mean) + jnp.asarray(profile.chol) @ z
-    z0, vh = z0 * sign, vh * sign
+    z0, vh, vx = z0 * sign, vh * sign, vx * sign  # a throw along -z: turned 180 deg about X = lateral_centre
+    x0 = profile.lateral_centre + sign * (x0 - profile.lateral_centre)
     q = jax.random.normal(ks[8], (4,))
     q = q / jnp.maximum(jnp.linalg.norm(q), 1e-6)
     axis = jax.random.normal(ks[9], (3,))
@@ -514,7 +519,8 @@ def simulate_to_dir(object_name: str, n: int, out: str, seed: int = 0, ranges: R
         bar.close()
     summary = {"object": name, "n": n, "seed": seed, "worlds_simulated": tried, "dropped": dropped,
                "ranges": ranges._asdict(), "physics_dt": PHYSICS_DT, "integrator": "RK4",
-               "seconds": round(time.time() - t0, 2), "quaternion_order": "w,x,y,z", "up_axis": "y"}
+               "seconds": round(time.time() - t0, 2), "quaternion_order": "w,x,y,z", "up_axis": "y",
+               "release_profile": sim.profile._asdict()}
     atomic.write_json(os.path.join(folder, "_sim.json"), summary, default=float)  # numpy scalars in ranges
     return summary
 
@@ -522,8 +528,9 @@ def simulate_to_dir(object_name: str, n: int, out: str, seed: int = 0, ranges: R
 def ensure_dataset(object_name: str, n: int, root: str, seed: int = 0) -> str:
     """A dataset root in the real layout holding ``trimmed_<Object>_<n>/`` with n simulated throws.
 
-    Simulates and writes only if ``root/trimmed_<Object>_<n>/_sim.json`` is missing, names another seed, or
-    files are missing (a cache: the second call returns at once). Returns ``root``.
+    Simulates and writes only if ``root/trimmed_<Object>_<n>/_sim.json`` is missing, names another seed or
+    another release profile (``PROFILES``: a cache written before the profile changed is stale), or files
+    are missing (a cache: the second call returns at once). Returns ``root``.
     Cost on 2 shared CPU cores (JAX CPU, measured for banana): n=512 takes ~25 s in all (~15 s compiling,
     once per process and object, plus ~5-10 s per 512 throws); n=4096 about 1-1.5 minutes.
     """
@@ -534,7 +541,8 @@ def ensure_dataset(object_name: str, n: int, root: str, seed: int = 0) -> str:
         with open(marker) as f:
             info = json.load(f)
         complete = all(os.path.exists(os.path.join(folder, f"trimmed_{name}_{i}.npz")) for i in range(n))
-        if info.get("seed") == seed and info.get("n") == n and complete:
+        profile = json.loads(json.dumps(PROFILES[objects.get(object_name).name]._asdict()))
+        if info.get("seed") == seed and info.get("n") == n and info.get("release_profile") == profile and complete:
             return root
         os.remove(marker)
     simulate_to_dir(object_name, n, root, seed=seed)

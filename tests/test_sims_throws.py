@@ -75,7 +75,16 @@ def test_ensure_dataset_caches(written):
     throws.ensure_dataset("banana", N, root, seed=0)
     assert os.path.exists(os.path.join(folder, "trimmed_Banana_3.npz"))
     with open(os.path.join(folder, "_sim.json")) as f:
-        assert json.load(f)["seed"] == 0
+        info = json.load(f)
+    assert info["seed"] == 0
+    # a cache written under another release profile is stale: simulated again
+    marker = os.path.join(folder, "_sim.json")
+    info["release_profile"]["lateral_centre"] += 0.5
+    with open(marker, "w") as f:
+        json.dump(info, f)
+    throws.ensure_dataset("banana", N, root, seed=0)
+    with open(marker) as f:  # rewritten by the new simulation
+        assert json.load(f)["release_profile"]["lateral_centre"] == throws.PROFILES["banana"].lateral_centre
 
 
 def test_randomisation_stays_in_ranges():
@@ -98,15 +107,17 @@ def test_randomisation_stays_in_ranges():
     assert rho.min() >= r.air_density[0] and rho.max() <= r.air_density[1]
     wind = np.asarray(p.wind)
     assert np.abs(wind[:, :2]).max() <= 2.0 and np.all(wind[:, 2] == 0) and wind[:, :2].std() > 0.5
-    # release: mean + chol @ z with |z_i| <= TRUNC, a random direction along +-x
+    # release: mean + chol @ z with |z_i| <= TRUNC, a random direction along +-x; a throw along -x is one
+    # along +x turned 180 deg about the vertical through the lateral centre (MuJoCo y = dataset X)
     prof = throws.Profile(*(jnp.asarray(x, jnp.float32) for x in sim.profile))
     rel = jax.jit(jax.vmap(throws.sample_release, in_axes=(0, None)))(keys, prof)
     mean, chol = np.array(sim.profile.mean), np.array(sim.profile.chol)
     bound = throws.TRUNC * np.abs(chol).sum(1) + 1e-4
     sign = np.asarray(rel.sign)
     qpos, qvel = np.asarray(rel.qpos), np.asarray(rel.qvel)
-    vec = np.stack([qpos[:, 1], qpos[:, 0] * sign, qpos[:, 2], np.asarray(rel.y_end), qvel[:, 1],
-                    qvel[:, 0] * sign, qvel[:, 2]], 1)
+    c = sim.profile.lateral_centre
+    vec = np.stack([c + (qpos[:, 1] - c) * sign, qpos[:, 0] * sign, qpos[:, 2], np.asarray(rel.y_end),
+                    qvel[:, 1] * sign, qvel[:, 0] * sign, qvel[:, 2]], 1)
     assert np.all(np.abs(vec - mean) <= bound)
     assert 0.45 < np.mean(sign > 0) < 0.55
     np.testing.assert_allclose(np.linalg.norm(qpos[:, 3:], axis=1), 1.0, atol=1e-5)
@@ -188,3 +199,31 @@ def test_liquid_rotor_slows_tumbling_and_conserves_angular_momentum():
         moms.append(d.subtree_angmom[1].copy())
     np.testing.assert_allclose(moms[1], moms[0], atol=1e-3 * np.linalg.norm(moms[0]))
     np.testing.assert_allclose(moms[2], moms[0], atol=1e-3 * np.linalg.norm(moms[0]))
+
+
+def test_release_profile_turns_the_minus_z_throws_about_the_lateral_centre():
+    """Half the throws run along -z from the far side, each a +z throw turned 180 deg about the vertical
+    line X = c, Z = 0 (as the banana's throwers stood): the profile recovers c and the +z throws' tight
+    lateral start and velocity; without the turn they would spread over both sides (std ~ |x0 - c|)."""
+    from sims import fidelity
+
+    rng = np.random.default_rng(np.random.SeedSequence().entropy)
+    c, n = rng.uniform(0.5, 1.0), 40
+    g = np.array([0.0, -9.81, 0.0])
+    x0, vx = rng.normal(0.1, 0.02, n), rng.normal(2.0, 0.1, n)
+    trajs = []
+    for i in range(n):
+        p0 = np.array([x0[i], rng.normal(1.0, 0.05), rng.normal(-2.0, 0.1)])
+        v0 = np.array([vx[i], rng.normal(4.5, 0.2), rng.normal(5.5, 0.2)])
+        if i % 2:  # turned: X -> 2c - X, Z -> -Z, velocities likewise
+            p0, v0 = p0 * [-1, 1, -1] + [2 * c, 0, 0], v0 * [-1, 1, -1]
+        t = np.arange(rng.integers(fidelity.FIT_FRAMES + 5, 120)) / 120.0  # the end height varies too
+        trajs.append((t, p0 + v0 * t[:, None] + 0.5 * g * t[:, None] ** 2))
+    mean, chol, centre = fidelity.release_profile(trajs)
+    std = np.sqrt(np.diag(chol @ chol.T))
+    # the centre is estimated as the mean lateral start of all throws: c within the starts' sampling error
+    np.testing.assert_allclose(centre, c, atol=0.015)
+    np.testing.assert_allclose(mean[0], x0.mean(), atol=0.03)
+    np.testing.assert_allclose(mean[4], vx.mean(), atol=1e-6)  # velocities turn exactly
+    np.testing.assert_allclose(std[4], vx.std(ddof=1), rtol=1e-4)
+    assert std[0] < 0.05 < abs(c - 0.1)  # tight, where the unsigned starts would spread by |c - x0|
