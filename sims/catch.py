@@ -25,7 +25,7 @@ same integrator and step, so it is exactly the catch world's flight until contac
 shifted horizontally so that the flight comes down through the catch height at a point drawn uniformly
 in a disc of ``aim_radius`` about the aim centre (the thrower aims at the catcher; the real +Z throws'
 last frames spread ~0.3 m per axis). That flight is the ``oracle``'s "true future". A release that cannot
-reach the catch height is redrawn (``catchable_release``).
+reach the catch height (drag-free, ``catchable_release``, or as flown with drag, ``make_world``) is redrawn.
 
 Latencies (assumed; the paper states none): perception 1 frame (8.3 ms: mocap processing and transport),
 control 1 frame (8.3 ms: one 125 Hz UR servo cycle), so a command acts on data 16.7 ms old.
@@ -92,7 +92,8 @@ class CatchConfig(NamedTuple):
     i.e. p = 2). perception_latency, control_latency: frames. latch_lead: s before the interception time at
     which the target stops moving.
     min_frames: frames observed before a prediction is used. horizon: predicted frames. frames: frames per
-    world (1.5 s). ik_iters: warm-started IK iterations per frame. settle_speed: m/s, "rests".
+    world (1.5 s). ik_iters: IK iterations per frame, from the previous solution and from the arm's joints
+    (``ur5.ik_nearest``: the converged one nearest the arm's joints). settle_speed: m/s, "rests".
     """
 
     aim_centre: tuple = (2.64, 1.53, 1.49)
@@ -285,7 +286,7 @@ def catchable_release(key, profile: throws.Profile, height, draws: int = RELEASE
     drag-free apex z0 + max(vz, 0)² / 2g (m, MuJoCo z up) stays below ``height``: such a throw never comes
     down through the catch plane, so it is no catch trial (seed 1 of the banana runs had one in 32, apex
     1.31 m against the 1.49 m catch height). Drag only lowers the apex, so every release that could cross
-    is its first draw, unchanged; one whose real apex still falls short is counted ``unreachable``."""
+    is its first draw, unchanged; one whose flown apex still falls short is drawn again by ``make_world``."""
     def apex(rel):
         return rel.qpos[2] + jnp.maximum(rel.qvel[2], 0.0) ** 2 / (2 * -throws.GRAVITY_MJ[2])
 
@@ -298,26 +299,42 @@ def catchable_release(key, profile: throws.Profile, height, draws: int = RELEASE
     return release
 
 
-def make_world(scene_arrays, key) -> World:
-    """Sample, randomise, fly and aim one throw (see the module docstring). Vmap over keys."""
+FLIGHT_DRAWS = 4  # releases flown at most, for one whose flight (with drag) comes down through the catch height
+
+
+def make_world(scene_arrays, key, flight_draws=FLIGHT_DRAWS) -> World:
+    """Sample, randomise, fly and aim one throw (see the module docstring). Vmap over keys.
+
+    A release passes ``catchable_release`` (its drag-free apex reaches the catch height); then its
+    contact-free flight, with this world's drag, must also come down through the catch height within
+    ``config.frames``, else the release is drawn again (``catchable_release(fold_in(k, RELEASE_DRAWS + j))``,
+    at most ``flight_draws`` flights in all (an int, may be traced), the world's physics unchanged): a throw whose drag-lowered apex
+    stays below the catch plane is no catch trial either (seed 1 world 29 of the banana runs: drag-free apex
+    above, flown apex 1.43 m below the 1.49 m plane). Every world whose first release crosses is unchanged."""
     flight_model, params, profile, ranges, config = scene_arrays
     k_rel, k_phys, k_aim, k_noise = jax.random.split(key, 4)
-    release = catchable_release(k_rel, profile, config.aim_centre[2])
-    qpos0, qvel0 = _turn_around(release)
     fields, wparams = throws.randomize(k_phys, flight_model, params, ranges)
     model = flight_model.tree_replace(fields)
     frames = config.frames
-    d0 = mjx.make_data(model).replace(qpos=qpos0, qvel=qvel0)
-
-    def frame(d, _):
-        d = physics_frame(model, wparams, d)
-        return d, d.qpos[:3]
-
-    _, pos = jax.lax.scan(frame, d0, None, length=frames - 1)
-    pos = jnp.concatenate([qpos0[None, :3], pos])
     times = jnp.arange(frames) * FRAME_DT
-    aim_c = jnp.asarray(config.aim_centre, pos.dtype)
-    hit, t_cross, p_cross, _ = _descending_crossing(times, pos, aim_c[2])
+    aim_c = jnp.asarray(config.aim_centre, jnp.float32)
+
+    def fly(j):
+        key_j = jnp.where(j == 0, k_rel, jax.random.fold_in(k_rel, RELEASE_DRAWS + j))
+        qpos0, qvel0 = _turn_around(catchable_release(key_j, profile, config.aim_centre[2]))
+        d0 = mjx.make_data(model).replace(qpos=qpos0, qvel=qvel0)
+
+        def frame(d, _):
+            d = physics_frame(model, wparams, d)
+            return d, d.qpos[:3]
+
+        _, pos = jax.lax.scan(frame, d0, None, length=frames - 1)
+        pos = jnp.concatenate([qpos0[None, :3], pos])
+        hit, t_cross, p_cross, _ = _descending_crossing(times.astype(pos.dtype), pos, aim_c[2].astype(pos.dtype))
+        return j, qpos0, qvel0, pos, hit, t_cross, p_cross
+
+    _, qpos0, qvel0, pos, hit, t_cross, p_cross = jax.lax.while_loop(
+        lambda c: ~c[4] & (c[0] + 1 < flight_draws), lambda c: fly(c[0] + 1), fly(jnp.zeros((), jnp.int32)))
     u = jax.random.uniform(k_aim, (2,))
     r, phi = config.aim_radius * jnp.sqrt(u[0]), 2 * jnp.pi * u[1]
     aim = aim_c[:2] + r * jnp.stack([jnp.cos(phi), jnp.sin(phi)])
@@ -563,7 +580,7 @@ def frame_step(scene_arrays, predictor_fns, pparams, world: World, carry: Carry,
     # IK and the velocity law
     q = d.qpos[7:13]
     goal = follow_point(config, target, target_time, target_velocity, t_now) if config.follow else target
-    q_ik, _ = ur5.ik(carry.q_ik, goal, target_axis, arm, iters=config.ik_iters)
+    q_ik, _ = ur5.ik_nearest(jnp.stack([carry.q_ik, q]), q, goal, target_axis, arm, iters=config.ik_iters)
     q_ik = jnp.where(have, q_ik, carry.q_ik)
     centre, axis = ur5.basket_pose(q, arm)
     dist = jnp.linalg.norm(goal - centre)

@@ -179,6 +179,24 @@ def ik(q0, centre, axis, arm: ArmConfig = ArmConfig(), iters: int = 30, damping:
     return jnp.concatenate([q5, wrist3[None]]), jnp.linalg.norm(r[:3]) + jnp.linalg.norm(r[3:])
 
 
+def ik_nearest(starts, q_ref, centre, axis, arm: ArmConfig = ArmConfig(), iters: int = 30, tol: float = 1e-3):
+    """``ik`` from each of ``starts`` (S, 6) rad; of the solutions that converge (residual < ``tol``) the
+    one nearest ``q_ref`` (6,) rad (the arm's joints now) in the largest joint difference, else the one
+    with the least residual. Returns (q (6,), residual ()).
+
+    The basket task has several joint solutions (e.g. the base turned by ~2 rad with the shoulder flipped),
+    and a damped-least-squares step from one start can cross into another's basin where a target passes
+    near the shoulder singularity (the wrist over the base axis): warm-started from the previous frame's
+    solution alone, the catch loop's IK jumped there when a predicted target moved, and the arm, servoed
+    towards it in joint space, swung away from the basket's target. Starting also from the arm's own joints, and keeping the nearest solution, holds the
+    arm on its branch."""
+    q, res = jax.vmap(lambda q0: ik(q0, centre, axis, arm, iters))(starts)
+    far = jnp.max(jnp.abs(q - q_ref), axis=-1)
+    score = jnp.where(res < tol, far, jnp.inf)
+    best = jnp.where(jnp.any(res < tol), jnp.argmin(score), jnp.argmin(res))
+    return q[best], res[best]
+
+
 def within_limits(q):
     """() bool: every joint within +-JOINT_RANGE."""
     return jnp.all(jnp.abs(q) <= JOINT_RANGE)

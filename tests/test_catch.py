@@ -35,6 +35,35 @@ def test_releases_that_cannot_reach_the_catch_height_are_redrawn_and_the_others_
     np.testing.assert_allclose(np.asarray(once.qvel), np.asarray(first.qvel), rtol=1e-6, atol=1e-6)
 
 
+def test_a_flight_that_never_comes_down_through_the_catch_height_is_redrawn_and_the_others_kept():
+    # an episode of 97 frames (0.8 s, about the median crossing time of a banana throw at 1.49 m): about half
+    # of the first releases, as flown with drag, come down through the catch height too late to count
+    config = catch.CatchConfig(frames=97)
+    scene = catch.build("banana")
+    profile = throws.Profile(*(jnp.asarray(x, jnp.float32) for x in scene.profile))
+    ranges = throws.Ranges(*(jnp.asarray(x, jnp.float32) for x in scene.ranges))
+    arrays = (scene.flight_model, scene.aero, profile, ranges, config)
+    worlds = jax.jit(jax.vmap(lambda k, n: catch.make_world(arrays, k, n), in_axes=(0, None)))
+    keys = throws.world_keys(int(np.random.SeedSequence().entropy % 2**31), 0, 64)
+    first, redrawn = worlds(keys, 1), worlds(keys, catch.FLIGHT_DRAWS)
+    hit1, hit = np.isfinite(np.asarray(first.crossing)), np.isfinite(np.asarray(redrawn.crossing))
+    assert 0.2 < (~hit1).mean() < 0.8, (~hit1).mean()  # the case under test occurs
+    for field in ("qpos0", "qvel0", "truth", "crossing_point", "noise"):  # a release that crossed is kept
+        np.testing.assert_array_equal(np.asarray(getattr(redrawn, field))[hit1], np.asarray(getattr(first, field))[hit1])
+    moved = np.abs(np.asarray(redrawn.qvel0)[~hit1] - np.asarray(first.qvel0)[~hit1]).max(axis=1)
+    assert (moved > 1e-3).all()  # every release that did not cross was drawn again
+    # with 4 flights a world stays without a crossing only if all 4 fail (~0.5^3 of the redrawn ones)
+    assert hit[~hit1].mean() > 0.6, hit[~hit1].mean()
+    # a world that crosses does so within the episode, coming down through the catch height (dataset y up)
+    truth = np.asarray(redrawn.truth)
+    t_cross = np.asarray(redrawn.crossing)[hit]
+    assert (t_cross <= (config.frames - 1) / 120 + 1e-6).all()
+    assert (truth[hit, :, 1].max(axis=1) > config.aim_centre[2]).all()
+    frame = np.minimum(np.floor(t_cross * 120).astype(int), config.frames - 2)
+    y = truth[hit][np.arange(hit.sum()), frame, 1], truth[hit][np.arange(hit.sum()), frame + 1, 1]
+    assert (y[0] >= config.aim_centre[2] - 1e-4).all() and (y[1] <= config.aim_centre[2] + 1e-4).all()
+
+
 def test_velocity_law_against_the_paper_formula():
     rng = np.random.default_rng(np.random.SeedSequence().entropy)
     d = rng.uniform(0.0, 1.5, 200)

@@ -71,6 +71,37 @@ def test_ik_round_trip_random_reachable_poses():
     assert float(r_far) > 0.5
 
 
+def test_ik_nearest_keeps_the_solution_on_the_arms_branch():
+    """Targets in the catch region have two basket solutions (the base ~2 rad apart, the shoulder flipped):
+    from starts on both, ik_nearest returns the converged one nearest the reference joints."""
+    rng = np.random.default_rng(np.random.SeedSequence().entropy)
+    home = jnp.array([-0.33, 0.37, -1.91, 3.53, -1.43, 0.0])
+    flipped = jnp.array([-2.07, -0.81, -2.35, 4.51, -1.19, 0.0])  # the other branch, seen in a catch world
+    centre0 = np.array([2.64, 1.53, 1.49])  # the catch scene's aim centre, its base 0.4 m beyond, 0.5 m below
+    arm = ur5.ArmConfig(base_pos=tuple(centre0 + np.array([0.4, 0.0, -0.5])))
+    r, phi = 0.25 * np.sqrt(rng.uniform(size=16)), rng.uniform(0, 2 * np.pi, 16)
+    targets = centre0 + np.stack([r * np.cos(phi), r * np.sin(phi), rng.uniform(-0.05, 0.05, 16)], axis=1)
+    tilt = np.radians(25.0)
+    axis = jnp.array([-np.sin(tilt), 0.0, np.cos(tilt)], jnp.float32)
+    targets = jnp.asarray(targets, jnp.float32)
+    one = jax.jit(jax.vmap(lambda c, q0: ur5.ik(q0, c, axis, arm, iters=30), in_axes=(0, None)))
+    (qa, ra), (qb, rb) = one(targets, home), one(targets, flipped)
+    qa, ra, qb, rb = map(np.asarray, (qa, ra, qb, rb))
+    two = (ra < 1e-4) & (rb < 1e-4) & (np.abs(qa - qb).max(axis=1) > 1.0)
+    assert two.mean() > 0.75, two.mean()  # the case under test occurs
+    near = jax.jit(jax.vmap(lambda c, ref: ur5.ik_nearest(jnp.stack([home, flipped]), ref, c, axis, arm, iters=30)))
+    for want in (qa, qb):
+        ref = jnp.asarray(want + rng.uniform(-0.2, 0.2, want.shape), jnp.float32)
+        got, res = map(np.asarray, near(targets, ref))
+        np.testing.assert_allclose(got[two], want[two], atol=1e-5)
+        assert (res[two] < 1e-4).all()
+    # none converges (2 m out): the least residual is returned, and reported
+    far = jnp.asarray(arm.base_pos, jnp.float32) + jnp.array([2.0, 0.0, 0.0])
+    q, res = ur5.ik_nearest(jnp.stack([home, flipped]), home, far, axis, arm, iters=30)
+    r_each = [float(ur5.ik(s, far, axis, arm, iters=30)[1]) for s in (home, flipped)]
+    assert float(res) > 0.5 and abs(float(res) - min(r_each)) < 1e-6
+
+
 def test_joint_limits_clip():
     q = jnp.full(6, 7.0)
     assert not bool(ur5.within_limits(q))
