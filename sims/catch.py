@@ -8,7 +8,8 @@ Every 120 Hz frame (``frame_step``, jitted, vmapped over worlds):
     interception: where the prediction comes down through the catch plane (``jaxnae.intercept``), if that
       point lies in the reachable disc and is still ahead in time; re-targeted every frame until the
       object is ``latch_lead`` s from it, then held
-    IK (``sims.ur5.ik``, warm-started) --> joint velocity command by the paper's law
+    IK (``sims.ur5.ik_nearest``: from the previous solution and from the arm's joints, the nearest kept) -->
+      joint velocity command by the paper's law
       v = (1 - e^(-k d)) / (1 + e^(-k d)) v_max, k = 12, v_max = 1.85 m/s (d = distance to the target)
     --control latency--> velocity servos --> 5 MJX steps of 1/600 s (fluid wrench of ``sims.aero`` on the
       object before every step)
