@@ -309,9 +309,10 @@ def make_world(scene_arrays, key, flight_draws=FLIGHT_DRAWS) -> World:
     A release passes ``catchable_release`` (its drag-free apex reaches the catch height); then its
     contact-free flight, with this world's drag, must also come down through the catch height within
     ``config.frames``, else the release is drawn again (``catchable_release(fold_in(k, RELEASE_DRAWS + j))``,
-    at most ``flight_draws`` flights in all (an int, may be traced), the world's physics unchanged): a throw whose drag-lowered apex
-    stays below the catch plane is no catch trial either (seed 1 world 29 of the banana runs: drag-free apex
-    above, flown apex 1.43 m below the 1.49 m plane). Every world whose first release crosses is unchanged."""
+    at most ``flight_draws`` flights in all (an int, may be traced), the world's physics unchanged): a throw
+    whose drag-lowered apex stays below the catch plane is no catch trial either (seed 1 world 29 of the
+    banana runs: drag-free apex above, flown apex 1.43 m below the 1.49 m plane). Every world whose first
+    release crosses is unchanged."""
     flight_model, params, profile, ranges, config = scene_arrays
     k_rel, k_phys, k_aim, k_noise = jax.random.split(key, 4)
     fields, wparams = throws.randomize(k_phys, flight_model, params, ranges)

@@ -188,8 +188,8 @@ def ik_nearest(starts, q_ref, centre, axis, arm: ArmConfig = ArmConfig(), iters:
     and a damped-least-squares step from one start can cross into another's basin where a target passes
     near the shoulder singularity (the wrist over the base axis): warm-started from the previous frame's
     solution alone, the catch loop's IK jumped there when a predicted target moved, and the arm, servoed
-    towards it in joint space, swung away from the basket's target. Starting also from the arm's own joints, and keeping the nearest solution, holds the
-    arm on its branch."""
+    towards it in joint space, swung away from the basket's target. Starting also from the arm's own
+    joints, and keeping the nearest solution, holds the arm on its branch."""
     q, res = jax.vmap(lambda q0: ik(q0, centre, axis, arm, iters))(starts)
     far = jnp.max(jnp.abs(q - q_ref), axis=-1)
     score = jnp.where(res < tol, far, jnp.inf)

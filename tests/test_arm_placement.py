@@ -18,8 +18,8 @@ def test_translation_rates_move_the_catch_point_and_hold_the_opening():
     c0, n0 = (np.asarray(x, np.float64) for x in ur5.basket_pose(q.astype(jnp.float32), arm))
     h = 1e-3  # s: a small step along each solution
     for k in range(4):
-        c1, n1 = (np.asarray(x, np.float64) for x in
-                  ur5.basket_pose((q + h * jnp.concatenate([jnp.asarray(dq[:, k]), jnp.zeros(1)])).astype(jnp.float32), arm))
+        q1 = (q + h * jnp.concatenate([jnp.asarray(dq[:, k]), jnp.zeros(1)])).astype(jnp.float32)
+        c1, n1 = (np.asarray(x, np.float64) for x in ur5.basket_pose(q1, arm))
         np.testing.assert_allclose((c1 - c0) / h, dirs[k], atol=2e-2)  # float32 FK, second-order term ~h
         assert np.linalg.norm((n1 - n0) / h) < 2e-2
     # a wrong direction fails the same check

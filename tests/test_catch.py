@@ -49,7 +49,8 @@ def test_a_flight_that_never_comes_down_through_the_catch_height_is_redrawn_and_
     hit1, hit = np.isfinite(np.asarray(first.crossing)), np.isfinite(np.asarray(redrawn.crossing))
     assert 0.2 < (~hit1).mean() < 0.8, (~hit1).mean()  # the case under test occurs
     for field in ("qpos0", "qvel0", "truth", "crossing_point", "noise"):  # a release that crossed is kept
-        np.testing.assert_array_equal(np.asarray(getattr(redrawn, field))[hit1], np.asarray(getattr(first, field))[hit1])
+        kept, before = np.asarray(getattr(redrawn, field))[hit1], np.asarray(getattr(first, field))[hit1]
+        np.testing.assert_array_equal(kept, before)
     moved = np.abs(np.asarray(redrawn.qvel0)[~hit1] - np.asarray(first.qvel0)[~hit1]).max(axis=1)
     assert (moved > 1e-3).all()  # every release that did not cross was drawn again
     # with 4 flights a world stays without a crossing only if all 4 fail (~0.5^3 of the redrawn ones)
