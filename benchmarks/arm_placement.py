@@ -43,7 +43,7 @@ def placement_row(offset, config: catch.CatchConfig = catch.CatchConfig(), radii
     """The measurements above for one base offset (3,) m."""
     aim = np.asarray(config.aim_centre, np.float64)
     axis = jnp.asarray(catch.basket_axis(config), jnp.float32)
-    arm = ur5.ArmConfig(base_pos=tuple(aim + np.asarray(offset, np.float64)))
+    arm = catch.scene_arm(config._replace(base_offset=tuple(float(x) for x in offset)))
     rs = np.linspace(0.0, config.reach_radius, radii)
     phis = np.linspace(0.0, 2 * np.pi, angles, endpoint=False)
     pts = np.array([[aim[0] + r * np.cos(p), aim[1] + r * np.sin(p), aim[2]] for r in rs

@@ -171,10 +171,15 @@ def basket_axis(config: CatchConfig) -> np.ndarray:
 HOME_SEED = (-0.33, 0.37, -1.91, 3.53, -1.43, 0.0)  # rad: elbow up, basket up, facing -x
 
 
+def scene_arm(config: CatchConfig = CatchConfig()) -> ur5.ArmConfig:
+    """The arm of the catch scene: its base at ``config.aim_centre + config.base_offset`` (m, z up)."""
+    return ur5.ArmConfig(base_pos=tuple(float(x) for x in np.add(config.aim_centre, config.base_offset)))
+
+
 def build(name: str, config: CatchConfig = CatchConfig(), ranges: throws.Ranges = throws.Ranges()) -> Scene:
     """The catch scene of one object (``sims.objects`` name)."""
     spec = objects.get(name)
-    arm = ur5.ArmConfig(base_pos=tuple(np.add(config.aim_centre, config.base_offset)))
+    arm = scene_arm(config)
     m = mujoco.MjModel.from_xml_string(scene_mjcf(spec.name, arm))
     flight = mujoco.MjModel.from_xml_string(scene_mjcf(spec.name, arm, with_arm=False))
     params = aero.params_from_model(m, 1, density=1.2, viscosity=throws.AIR_VISCOSITY, wind=np.zeros(3))

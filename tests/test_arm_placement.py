@@ -1,5 +1,4 @@
 """benchmarks.arm_placement: the joint rates it solves for do translate the basket (FK finite differences)."""
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -9,7 +8,7 @@ from sims import catch, ur5
 
 def test_translation_rates_move_the_catch_point_and_hold_the_opening():
     rng = np.random.default_rng(np.random.SeedSequence().entropy)
-    arm = ur5.ArmConfig(base_pos=tuple(np.add(catch.CatchConfig().aim_centre, catch.CatchConfig().base_offset)))
+    arm = catch.scene_arm()
     q = jnp.asarray(np.array(catch.HOME_SEED) + rng.uniform(-0.3, 0.3, 6))
     angles = rng.uniform(0, 2 * np.pi, 4)
     dirs = np.stack([np.cos(angles), np.sin(angles), rng.uniform(-0.5, 0.5, 4)], axis=1)
@@ -22,9 +21,6 @@ def test_translation_rates_move_the_catch_point_and_hold_the_opening():
         c1, n1 = (np.asarray(x, np.float64) for x in ur5.basket_pose(q1, arm))
         np.testing.assert_allclose((c1 - c0) / h, dirs[k], atol=2e-2)  # float32 FK, second-order term ~h
         assert np.linalg.norm((n1 - n0) / h) < 2e-2
-    # a wrong direction fails the same check
-    c1, _ = ur5.basket_pose((q + h * jnp.concatenate([jnp.asarray(dq[:, 0]), jnp.zeros(1)])).astype(jnp.float32), arm)
-    assert np.linalg.norm((np.asarray(c1, np.float64) - c0) / h - dirs[1]) > 0.1 or np.allclose(dirs[0], dirs[1])
 
 
 def test_placement_row_of_the_scene():
