@@ -1,8 +1,28 @@
 import os
+import shutil
+import tempfile
 
 # Headless rendering (the catch video test): EGL, which mesa provides without a display; set before mujoco loads.
 if not os.environ.get("DISPLAY"):
     os.environ.setdefault("MUJOCO_GL", "egl")
+
+# One XLA compilation cache for the whole test run, made by the first pytest process and inherited by the xdist
+# workers and by the CLI subprocesses the tests start: the same program built by another closure, another test
+# or another process is compiled once (most of the suite's time is compilation). Set before jax loads; removed
+# when the run ends, so every run starts cold and nothing outlives it.
+_OWN_COMPILATION_CACHE = None
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _OWN_COMPILATION_CACHE = tempfile.mkdtemp(prefix="jaxnae-tests-xla-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _OWN_COMPILATION_CACHE
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+# two workers on one GPU must not each take most of its memory
+os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+
+
+def pytest_unconfigure(config):
+    if _OWN_COMPILATION_CACHE is not None:
+        shutil.rmtree(_OWN_COMPILATION_CACHE, ignore_errors=True)
+
 
 import jax
 import numpy as np
