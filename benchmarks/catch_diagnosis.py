@@ -12,6 +12,9 @@ world, z up) against where the object really comes down through the catch height
 - ``first_lead_s``: how long before the crossing it first came within ``tol`` (0: never);
 - ``err_<L>_m``: the target's distance from the crossing point L s before the crossing (NaN: no target yet);
 - ``wander_m``: the target's path length from its first frame to the crossing;
+- ``gap_at_settle_m``: the basket's distance from the crossing point when the target settled (what the arm
+  still had to travel once it was sent to the right place; NaN: never settled);
+- ``basket_<L>_m``: the basket's distance from the crossing point L s before the crossing;
 - ``distance_m``: the crossing point's horizontal distance from the aim centre (where the basket waits).
 
 The JSON holds these per world and their medians per outcome group (success, late, other), so a late failure
@@ -36,24 +39,28 @@ from sims import catch, objects, throws
 LEADS = (0.5, 0.3, 0.2, 0.1)
 
 
-def target_settling(target, have, crossing, crossing_point, tol: float, aim_centre, leads=LEADS,
+def target_settling(target, have, centre, crossing, crossing_point, tol: float, aim_centre, leads=LEADS,
                     frame_hz: float = catch.FRAME_HZ) -> dict:
-    """Per world, how early the target was right (numpy).
+    """Per world, how early the target was right and where the basket was then (numpy).
 
     target: (N, F, 3) m, the target the arm was sent to at frame k (decided at t = k / frame_hz s);
-    have: (N, F) bool, a target existed; crossing: (N,) s (inf: never comes down); crossing_point: (N, 3) m;
-    tol: m; aim_centre: (3,) m. Returns arrays (N,) keyed as in the module docstring.
+    have: (N, F) bool, a target existed; centre: (N, F, 3) m, the basket's catch point after frame k;
+    crossing: (N,) s (inf: never comes down); crossing_point: (N, 3) m; tol: m; aim_centre: (3,) m.
+    Returns arrays (N,) keyed as in the module docstring.
     """
     target, crossing_point = np.asarray(target, np.float64), np.asarray(crossing_point, np.float64)
     have, crossing = np.asarray(have, bool), np.asarray(crossing, np.float64)
     n, frames = have.shape
     err = np.linalg.norm(target - crossing_point[:, None], axis=-1)  # (N, F)
+    gap = np.linalg.norm(np.asarray(centre, np.float64) - crossing_point[:, None], axis=-1)  # (N, F)
     within = have & (err <= tol)
     t = np.arange(frames) / frame_hz
     out = {"settle_lead_s": np.zeros(n), "first_lead_s": np.zeros(n), "wander_m": np.zeros(n),
            "distance_m": np.linalg.norm((crossing_point - np.asarray(aim_centre, np.float64))[:, :2], axis=-1)}
+    out["gap_at_settle_m"] = np.full(n, np.nan)
     for lead in leads:
         out[f"err_{lead}_m"] = np.full(n, np.nan)
+        out[f"basket_{lead}_m"] = np.full(n, np.nan)
     for i in range(n):
         if not np.isfinite(crossing[i]):
             out["settle_lead_s"][i] = out["first_lead_s"][i] = np.nan
@@ -67,13 +74,16 @@ def target_settling(target, have, crossing, crossing_point, tol: float, aim_cent
             outside = np.flatnonzero(~w)
             start = outside[-1] + 1 if len(outside) else 0
             out["settle_lead_s"][i] = crossing[i] - t[start]
+            out["gap_at_settle_m"][i] = gap[i, start]
         seen = np.flatnonzero(have[i, :last + 1])
         if len(seen) > 1:
             out["wander_m"][i] = float(np.sum(np.linalg.norm(np.diff(target[i, seen], axis=0), axis=-1)))
         for lead in leads:
             k = int(np.floor((crossing[i] - lead) * frame_hz))
-            if 0 <= k < frames and have[i, k]:
-                out[f"err_{lead}_m"][i] = err[i, k]
+            if 0 <= k < frames:
+                out[f"basket_{lead}_m"][i] = gap[i, k]
+                if have[i, k]:
+                    out[f"err_{lead}_m"][i] = err[i, k]
     return out
 
 
@@ -98,6 +108,7 @@ def diagnose(object_name: str, predictor_name: str, n: int, seed: int, chunk: in
         keep = n - start
         outcomes.append(catch.classify(rec, worlds, config, scene.arm)[:keep])
         parts.append(target_settling(np.asarray(rec.target)[:keep], np.asarray(rec.have)[:keep],
+                                     np.asarray(rec.centre)[:keep],
                                      np.asarray(worlds.crossing)[:keep], np.asarray(worlds.crossing_point)[:keep],
                                      0.5 * scene.arm.basket_radius, config.aim_centre))
     rows = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
@@ -138,7 +149,8 @@ def main(argv=None) -> None:
         atomic.write_json(args.json, result)
         row = result["predictors"][name]
         print(name, f"{row['success_rate']:.3f}",
-              {g: {k: v for k, v in m.items() if k in ("n", "settle_lead_s", "err_0.3_m", "distance_m")}
+              {g: {k: v for k, v in m.items() if k in ("n", "settle_lead_s", "gap_at_settle_m", "err_0.3_m",
+                                                          "basket_0.2_m", "distance_m")}
                for g, m in row["by_outcome"].items()}, f"({time.time() - t0:.0f} s)", flush=True)
 
 
