@@ -34,7 +34,7 @@ import jax
 import numpy as np
 
 from jaxnae import atomic
-from sims import catch, objects, throws
+from sims import catch, objects
 
 LEADS = (0.5, 0.3, 0.2, 0.1)
 
@@ -99,21 +99,17 @@ def group_medians(rows: dict, outcomes: np.ndarray) -> dict:
 
 def diagnose(object_name: str, predictor_name: str, n: int, seed: int, chunk: int, config: catch.CatchConfig,
              checkpoint: str | None = None) -> dict:
-    """Run n catches (the worlds of ``sims.catch.catch_rate`` with the same seed) and measure their targets."""
-    scene = catch.build(object_name, config)
-    runner = catch.make_runner(scene, catch.predictor(predictor_name, config.horizon, checkpoint=checkpoint))
-    parts, outcomes = [], []
-    for start in range(0, n, min(chunk, n)):
-        rec, worlds = runner(throws.world_keys(seed, start, min(chunk, n)))
-        keep = n - start
-        outcomes.append(catch.classify(rec, worlds, config, scene.arm)[:keep])
-        parts.append(target_settling(np.asarray(rec.target)[:keep], np.asarray(rec.have)[:keep],
-                                     np.asarray(rec.centre)[:keep],
-                                     np.asarray(worlds.crossing)[:keep], np.asarray(worlds.crossing_point)[:keep],
+    """Run n catches (``sims.catch.catch_rate``, the same worlds for the same seed) and measure their targets."""
+    parts = []
+
+    def measure(rec, worlds, outcomes, scene):
+        parts.append(target_settling(rec.target, rec.have, rec.centre, worlds.crossing, worlds.crossing_point,
                                      0.5 * scene.arm.basket_radius, config.aim_centre))
+
+    summary, outcomes, _, _ = catch.catch_rate(object_name, predictor_name, n, seed, chunk, config=config,
+                                               progress=False, checkpoint=checkpoint, on_records=measure)
     rows = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    outcomes = np.concatenate(outcomes)
-    return {**catch.summarize(outcomes), "by_outcome": group_medians(rows, outcomes),
+    return {**summary, "by_outcome": group_medians(rows, outcomes),
             "worlds": {"outcome": [catch.CAUSES[o] if o >= 0 else "success" for o in outcomes],
                        **{k: [None if not np.isfinite(x) else round(float(x), 5) for x in v]
                           for k, v in rows.items()}}}

@@ -734,10 +734,12 @@ def make_runner(scene: Scene, pred: Predictor, per_world: bool = False):
 
 def catch_rate(object_name: str, predictor_name: str, n: int, seed: int = 0, chunk: int = 512,
                config: CatchConfig = CatchConfig(), progress: bool = True, checkpoint: str | None = None,
-               offset=(0.0, 0.0, 0.0), keep: int = 0, on_chunk=None) -> tuple:
+               offset=(0.0, 0.0, 0.0), keep: int = 0, on_chunk=None, on_records=None) -> tuple:
     """Run n catches (worlds fold_in(PRNGKey(seed), i)) in chunks: (summary dict, outcomes (n,), scene,
     Record of the first ``keep`` worlds (numpy, for ``video``; None if keep = 0)). ``on_chunk(outcomes so
-    far)`` is called after every chunk but the last (so that a long run that is stopped keeps its part)."""
+    far)`` is called after every chunk but the last (so that a long run that is stopped keeps its part);
+    ``on_records(rec, worlds, outcomes, scene)`` after every chunk with its n counted worlds (for analyses of
+    whole episodes, ``benchmarks.catch_diagnosis``)."""
     scene = build(object_name, config)
     pred = predictor(predictor_name, config.horizon, offset=offset, checkpoint=checkpoint)
     runner = make_runner(scene, pred)
@@ -756,6 +758,8 @@ def catch_rate(object_name: str, predictor_name: str, n: int, seed: int = 0, chu
             print(f"{object_name}/{predictor_name}: world(s) {bad[:10].tolist()} (seed {seed}) went non-finite; "
                   "counted as 'diverged'", file=sys.stderr, flush=True)
         outcomes.append(got[:n - start])
+        if on_records is not None:
+            on_records(*jax.tree.map(lambda x: x[:n - start], (rec, worlds)), got[:n - start], scene)
         if start == 0 and keep:
             kept = jax.tree.map(lambda x: np.asarray(x)[:keep], rec)
         if bar is not None:
