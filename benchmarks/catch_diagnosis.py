@@ -3,8 +3,8 @@
     python -m benchmarks.catch_diagnosis --object banana --predictor oracle newton nae nae_df --n 32 --seed 0 \
         --joint-accel 10 --control-latency 6 --json OUT.json
 
-Runs the catch loop of ``sims.catch`` (the same worlds as ``python -m sims.catch`` with the same seed and robot
-flags) and, beside each world's outcome, measures the arm's target (the predicted interception point, MuJoCo
+Runs the catch loop of ``sims.catch`` (the same worlds as ``python -m sims.catch`` with the same seed and loop
+flags, which it takes too: ``sims.catch.add_loop_args``) and, beside each world's outcome, measures the arm's target (the predicted interception point, MuJoCo
 world, z up) against where the object really comes down through the catch height (``World.crossing_point``):
 
 - ``settle_lead_s``: how long before the crossing the target came within ``tol`` (half the basket radius, the
@@ -123,19 +123,14 @@ def main(argv=None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--chunk", type=int, default=32)
     ap.add_argument("--checkpoint", help="for nae/nae_df/svr/ekf (default checkpoints/<predictor>/Banana.npz)")
-    ap.add_argument("--joint-accel", type=float, default=catch.CatchConfig().joint_accel, metavar="RAD_S2")
-    ap.add_argument("--control-latency", type=int, default=catch.CatchConfig().control_latency, metavar="FRAMES")
     ap.add_argument("--json", required=True)
+    catch.add_loop_args(ap)
     args = ap.parse_args(argv)
     if args.n < 1 or args.chunk < 1:
         ap.error(f"--n {args.n} --chunk {args.chunk}: must be >= 1")
-    if not args.joint_accel > 0.0 or args.control_latency < 0:
-        ap.error(f"--joint-accel {args.joint_accel} --control-latency {args.control_latency}: need > 0 rad/s^2 "
-                 "and >= 0 frames")
-    config = catch.CatchConfig(joint_accel=args.joint_accel, control_latency=args.control_latency)
-    result = {"object": args.object, "n": args.n, "seed": args.seed,
-              "joint_accel": args.joint_accel if np.isfinite(args.joint_accel) else None,
-              "control_latency": args.control_latency, "date": datetime.date.today().isoformat(),
+    config, pose = catch.loop_config(ap, args)
+    result = {"object": args.object, "n": args.n, "seed": args.seed, **pose,
+              "date": datetime.date.today().isoformat(),
               "machine": {"host": platform.node(), "cpus": os.cpu_count(), "device": str(jax.devices()[0]),
                           "jax": jax.__version__}, "predictors": {}}
     for name in args.predictor:

@@ -810,18 +810,8 @@ def render_video(scene: Scene, rec: Record, labels, path: str, width: int = 640,
     renderer.close()
 
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m sims.catch", description=__doc__.split("\n")[0])
-    ap.add_argument("--object", required=True, choices=objects.NAMES)
-    ap.add_argument("--predictor", nargs="+", default=["oracle"], choices=PREDICTORS)
-    ap.add_argument("--n", type=int, default=4096)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--chunk", type=int, default=512)
-    ap.add_argument("--checkpoint", help="for nae/nae_df/svr/ekf (default checkpoints/<predictor>/Banana.npz)")
-    ap.add_argument("--json", required=True, help="write the summary here (merged into an existing file)")
-    ap.add_argument("--video", metavar="OUT.mp4", help="also render the first --video-n worlds of each predictor "
-                    "(OUT_<predictor>.mp4; MUJOCO_GL=egl and imageio-ffmpeg, the [catch] extra)")
-    ap.add_argument("--video-n", type=int, default=6)
+def add_loop_args(ap: argparse.ArgumentParser) -> None:
+    """The command-line flags of the basket's pose and motion rules and the robot's limits (``loop_config``)."""
     ap.add_argument("--align", type=float, default=CatchConfig().align,
                     help="turn the basket's opening this fraction of the way to face the predicted arrival "
                     "direction (0: the fixed tilt)")
@@ -842,7 +832,11 @@ def main(argv=None) -> None:
     ap.add_argument("--law-power", type=float, default=CatchConfig().law_power, metavar="P",
                     help="velocity law v = tanh(k d^P / 2) v_max (1: d the distance; 2: the paper's literal "
                     "squared distance)")
-    args = ap.parse_args(argv)
+
+
+def loop_config(ap: argparse.ArgumentParser, args) -> tuple:
+    """(CatchConfig, pose dict for the JSON: JSON has no inf, so no acceleration limit is null) from the flags of
+    ``add_loop_args``; a bad value is an ``ap.error`` naming the flag."""
     if not args.joint_accel > 0.0:
         ap.error(f"--joint-accel {args.joint_accel}: must be > 0 rad/s^2 (inf for no limit)")
     if args.perception_latency < 0 or args.control_latency < 0:
@@ -859,12 +853,29 @@ def main(argv=None) -> None:
                          follow_lead=args.follow_lead, joint_accel=args.joint_accel,
                          perception_latency=args.perception_latency, control_latency=args.control_latency,
                          law_power=args.law_power)
-    # the basket's pose and motion rules and the robot's limits, kept with the rates (JSON has no inf: null)
     pose = {"align": args.align, "max_tilt_deg": args.max_tilt_deg, "follow": args.follow,
             "follow_lead": args.follow_lead,
             "joint_accel": args.joint_accel if np.isfinite(args.joint_accel) else None,
             "perception_latency": args.perception_latency, "control_latency": args.control_latency,
             "law_power": args.law_power}
+    return config, pose
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m sims.catch", description=__doc__.split("\n")[0])
+    ap.add_argument("--object", required=True, choices=objects.NAMES)
+    ap.add_argument("--predictor", nargs="+", default=["oracle"], choices=PREDICTORS)
+    ap.add_argument("--n", type=int, default=4096)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--chunk", type=int, default=512)
+    ap.add_argument("--checkpoint", help="for nae/nae_df/svr/ekf (default checkpoints/<predictor>/Banana.npz)")
+    ap.add_argument("--json", required=True, help="write the summary here (merged into an existing file)")
+    ap.add_argument("--video", metavar="OUT.mp4", help="also render the first --video-n worlds of each predictor "
+                    "(OUT_<predictor>.mp4; MUJOCO_GL=egl and imageio-ffmpeg, the [catch] extra)")
+    ap.add_argument("--video-n", type=int, default=6)
+    add_loop_args(ap)
+    args = ap.parse_args(argv)
+    config, pose = loop_config(ap, args)
     result = {}
     if os.path.exists(args.json):
         with open(args.json) as f:
