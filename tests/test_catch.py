@@ -26,8 +26,16 @@ def test_releases_that_cannot_reach_the_catch_height_are_redrawn_and_the_others_
     got = jax.jit(jax.vmap(lambda k: catch.catchable_release(k, profile, height)))(keys)
     low = apex(first) < height
     assert 0.2 < low.mean() < 0.4
-    assert (apex(got) >= height - 1e-5).all()
-    np.testing.assert_allclose(np.asarray(got.qpos)[~low], np.asarray(first.qpos)[~low], rtol=1e-6, atol=1e-6)
+    # reference: draw i of a world is sample_release(fold_in(key, i)) (draw 0: the key itself); the first that
+    # reaches the height is kept, else the last allowed (a world ends below it with probability ~0.3^8)
+    draws = [first] + [jax.vmap(lambda k: throws.sample_release(jax.random.fold_in(k, i), profile))(keys)
+                       for i in range(1, catch.RELEASE_DRAWS)]
+    reach = np.stack([apex(d) >= height for d in draws])  # [draws, worlds]
+    chosen = np.where(reach.any(axis=0), reach.argmax(axis=0), catch.RELEASE_DRAWS - 1)
+    for field in ("qpos", "qvel"):
+        want = np.stack([np.asarray(getattr(d, field)) for d in draws])[chosen, np.arange(len(chosen))]
+        np.testing.assert_allclose(np.asarray(getattr(got, field)), want, rtol=1e-6, atol=1e-6)
+    assert (apex(got)[reach.any(axis=0)] >= height - 1e-5).all()
     moved = np.abs(np.asarray(got.qpos)[low] - np.asarray(first.qpos)[low]).max(axis=1)
     assert (moved > 1e-3).all()  # each low draw was replaced
     # with a single draw allowed, nothing is redrawn
