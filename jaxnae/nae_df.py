@@ -36,13 +36,15 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxnae import kalman, nae
 
-_POS = jnp.concatenate([jnp.eye(3), jnp.zeros((3, 6))], axis=1)  # [3, 9]
-_ACC = jnp.concatenate([jnp.zeros((3, 6)), jnp.eye(3)], axis=1)  # [3, 9]
-_POS_ACC = jnp.concatenate([_POS, _ACC], axis=0)  # [6, 9]
-_TRIL = jnp.tril_indices(3)
+# numpy constants (float32, as jnp's default): jnp ones would be built op by op, each op compiled, at import
+_POS = np.eye(3, 9, dtype=np.float32)  # [3, 9]
+_ACC = np.eye(3, 9, 6, dtype=np.float32)  # [3, 9]
+_POS_ACC = np.concatenate([_POS, _ACC], axis=0)  # [6, 9]
+_TRIL = tuple(i.astype(np.int32) for i in np.tril_indices(3))
 
 
 class FilterConfig(NamedTuple):

@@ -23,6 +23,8 @@ with NAE's accelerations: 0.081 m/s; ``python -m benchmarks.start_state``).
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -120,6 +122,7 @@ def push_window(t_win, p_win, w_win, t, position):
     return t_new, p_new, w_new, local_quadratic_state(t_new, p_new, w_new, n - 1, before=n - 1, after=0)
 
 
+@functools.partial(jax.jit, static_argnames=("before", "after"))  # one compile, not one per op, when called eagerly
 def local_quadratic_states(t, position, mask, before: int, after: int):
     """Fit states of one throw.
 

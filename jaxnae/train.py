@@ -133,10 +133,11 @@ def prepare(trajectories: data.Trajectories, causal_window: int = states.CAUSAL_
     inputs, targets = states.batch_states(trajectories, causal_window)
     t = jnp.asarray(trajectories.t)
     length = jnp.asarray(trajectories.length)
-    dts = jax.vmap(predictors.time_steps)(t, length)
+    dts = jax.jit(jax.vmap(predictors.time_steps))(t, length)
     return TrainData(inputs, targets, jnp.asarray(trajectories.position), dts, jnp.asarray(trajectories.mask), length)
 
 
+@jax.jit
 def pivot_of(train: TrainData):
     """Horizontal centre of the training positions: the vertical axis augmentation rotates about."""
     w = train.mask[..., None]
@@ -144,6 +145,7 @@ def pivot_of(train: TrainData):
     return centre.at[1].set(0.0)
 
 
+@partial(jax.jit, static_argnames=("aug", "draws"))
 def normalizer_of(train: TrainData, aug: augment.AugmentConfig, key, draws: int = 8) -> nae.Normalizer:
     """Mean and std of the input states under the augmentation the model will see: ``draws`` augmented copies of
     every training throw, real frames only. One copy is in memory at a time (two passes over the draws, the
@@ -252,13 +254,19 @@ def make_train(config: Config, train: TrainData, mesh: jax.sharding.Mesh | None 
         loss, terms = jax.vmap(throw_loss, in_axes=(None, None, 0, 0))(params, train, idx, keys)
         return jnp.mean(loss), jax.tree.map(jnp.mean, terms)
 
+    # jitted, as one program each: called eagerly, their ops would be compiled one by one
+    @jax.jit
+    def fresh_params(key, train: TrainData):
+        k_norm, k_params = jax.random.split(jax.random.fold_in(key, 2**31 - 1))
+        return predictors.init_params(mconf, k_params, normalizer_of(train, aconf, k_norm), **filter_init(config))
+
     def init(key, params=None) -> TrainState:
         """The state at epoch 0: fresh parameters, or ``params`` (a warm start) with the optimiser started there."""
         if params is None:
-            k_norm, k_params = jax.random.split(jax.random.fold_in(key, 2**31 - 1))
-            params = predictors.init_params(mconf, k_params, normalizer_of(train, aconf, k_norm), **filter_init(config))
+            params = fresh_params(key, train)
         trainable, _ = _split_norm(params)
-        return sharding.replicate(TrainState(params, opt.init(trainable), jnp.zeros((), jnp.int32), key), mesh)
+        opt_state = jax.jit(opt.init)(trainable)
+        return sharding.replicate(TrainState(params, opt_state, jnp.zeros((), jnp.int32), key), mesh)
 
     def epoch_on_mesh(state: TrainState, train: TrainData):
         key = jax.random.fold_in(state.key, state.epoch)
