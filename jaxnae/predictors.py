@@ -180,16 +180,32 @@ def learned(name: str, params, config: ModelConfig) -> Predictor:
     return Predictor(name, partial(_learned_batch, params, config), beliefs)
 
 
+FRAME_BUCKET = 32  # frames: batches are padded to a multiple of this, so objects and splits share a compile
+
+
+def _pad_frames(t, position, mask, length, frames: int):
+    """Extend a padded batch [B, T] to ``frames`` frames as :func:`jaxnae.data.pad` pads: the clock
+    continues at ``FRAME_DT``, the last position repeats, mask 0."""
+    extra = frames - t.shape[1]
+    if extra == 0:
+        return t, position, mask, length
+    return (np.concatenate([t, t[:, -1:] + FRAME_DT * np.arange(1, extra + 1, dtype=t.dtype)], axis=1),
+            np.concatenate([position, np.repeat(position[:, -1:], extra, axis=1)], axis=1),
+            np.concatenate([mask, np.zeros((len(mask), extra), mask.dtype)], axis=1), length)
+
+
 def _chunked(fn, trajectories, chunk: int):
-    """Apply a batched ``fn(t, position, mask, length)`` ``chunk`` throws at a time (one compiled shape)."""
-    b = len(trajectories.length)
+    """Apply a batched ``fn(t, position, mask, length)`` ``chunk`` throws at a time, frames padded to a multiple
+    of ``FRAME_BUCKET`` (a few compiled shapes for any data); outputs [B, T, ...] cut back to the input's."""
+    b, frames = np.shape(trajectories.t)
+    padded = -(-frames // FRAME_BUCKET) * FRAME_BUCKET
     outs = []
     for start in range(0, b, chunk):
         part = [np.asarray(x)[start:start + chunk] for x in trajectories]
         n = len(part[3])
         if n < chunk:
             part = [np.concatenate([x, np.repeat(x[-1:], chunk - n, axis=0)]) for x in part]
-        outs.append(jax.tree.map(lambda y: np.asarray(y)[:n], fn(*part)))
+        outs.append(jax.tree.map(lambda y: np.asarray(y)[:n, :frames], fn(*_pad_frames(*part, padded))))
     return jax.tree.map(lambda *ys: np.concatenate(ys), *outs)
 
 
