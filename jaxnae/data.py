@@ -157,6 +157,19 @@ def pad(raws: Sequence[RawTrajectory], length: int | None = None) -> Trajectorie
     return Trajectories(t=t.astype(np.float32), position=position.astype(np.float32), mask=mask, length=lengths)
 
 
+def extend_frames(trajectories: Trajectories, frames: int) -> Trajectories:
+    """The same batch padded on to ``frames`` frames (>= its own), as :func:`pad` pads: the clock continues at
+    ``FRAME_DT``, the last position repeats, mask 0."""
+    t, position, mask, length = (np.asarray(x) for x in trajectories)
+    extra = frames - t.shape[1]
+    if extra < 0:
+        raise ValueError(f"cannot extend {t.shape[1]} frames to {frames}")
+    return Trajectories(
+        t=np.concatenate([t, t[:, -1:] + FRAME_DT * np.arange(1, extra + 1, dtype=t.dtype)], axis=1),
+        position=np.concatenate([position, np.repeat(position[:, -1:], extra, axis=1)], axis=1),
+        mask=np.concatenate([mask, np.zeros((len(mask), extra), mask.dtype)], axis=1), length=length)
+
+
 def split_indices(n: int, seed: int, val_fraction: float = 0.1) -> tuple:
     """Seeded, deterministic split of ``n`` throws into (train, validation) index arrays, both sorted."""
     order = np.random.default_rng(seed).permutation(n)

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnae import baselines, kalman, nae, nae_df, states
+from jaxnae import baselines, data, kalman, nae, nae_df, states
 from jaxnae.data import FRAME_DT
 from jaxnae.metrics import split_mask
 
@@ -183,17 +183,6 @@ def learned(name: str, params, config: ModelConfig) -> Predictor:
 FRAME_BUCKET = 32  # frames: batches are padded to a multiple of this, so objects and splits share a compile
 
 
-def _pad_frames(t, position, mask, length, frames: int):
-    """Extend a padded batch [B, T] to ``frames`` frames as :func:`jaxnae.data.pad` pads: the clock
-    continues at ``FRAME_DT``, the last position repeats, mask 0."""
-    extra = frames - t.shape[1]
-    if extra == 0:
-        return t, position, mask, length
-    return (np.concatenate([t, t[:, -1:] + FRAME_DT * np.arange(1, extra + 1, dtype=t.dtype)], axis=1),
-            np.concatenate([position, np.repeat(position[:, -1:], extra, axis=1)], axis=1),
-            np.concatenate([mask, np.zeros((len(mask), extra), mask.dtype)], axis=1), length)
-
-
 def _chunked(fn, trajectories, chunk: int):
     """Apply a batched ``fn(t, position, mask, length)`` ``chunk`` throws at a time, frames padded to a multiple
     of ``FRAME_BUCKET`` (a few compiled shapes for any data); outputs [B, T, ...] cut back to the input's."""
@@ -205,7 +194,8 @@ def _chunked(fn, trajectories, chunk: int):
         n = len(part[3])
         if n < chunk:
             part = [np.concatenate([x, np.repeat(x[-1:], chunk - n, axis=0)]) for x in part]
-        outs.append(jax.tree.map(lambda y: np.asarray(y)[:n, :frames], fn(*_pad_frames(*part, padded))))
+        part = data.extend_frames(data.Trajectories(*part), padded)
+        outs.append(jax.tree.map(lambda y: np.asarray(y)[:n, :frames], fn(*part)))
     return jax.tree.map(lambda *ys: np.concatenate(ys), *outs)
 
 

@@ -129,11 +129,14 @@ def augment_config(config: Config) -> augment.AugmentConfig:
     return augment.AugmentConfig(max_angle=config.max_angle, max_shift_xz=config.shift_xz, max_shift_y=config.shift_y)
 
 
+_batch_time_steps = jax.jit(jax.vmap(predictors.time_steps))  # [B, T], [B] -> dts [B, T]
+
+
 def prepare(trajectories: data.Trajectories, causal_window: int = states.CAUSAL_WINDOW) -> TrainData:
     inputs, targets = states.batch_states(trajectories, causal_window)
     t = jnp.asarray(trajectories.t)
     length = jnp.asarray(trajectories.length)
-    dts = jax.jit(jax.vmap(predictors.time_steps))(t, length)
+    dts = _batch_time_steps(t, length)
     return TrainData(inputs, targets, jnp.asarray(trajectories.position), dts, jnp.asarray(trajectories.mask), length)
 
 

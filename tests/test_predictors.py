@@ -1,7 +1,8 @@
-"""jaxnae.predictors' batch runner: throws a chunk at a time, frames padded to a multiple of FRAME_BUCKET so that
+"""jaxnae.predictors' batch runner (and data.extend_frames, the padding it uses): throws a chunk at a time, frames padded to a multiple of FRAME_BUCKET so that
 objects and splits share compiled shapes, outputs cut back; none of this may change a prediction."""
 import jax
 import numpy as np
+import pytest
 
 from jaxnae import data, nae, predictors
 
@@ -22,11 +23,13 @@ def test_frame_padding_is_the_loaders_padding():
     raws = _raws([41, 57, 63], np.random.SeedSequence().entropy)
     short = data.pad(raws)
     for frames in (63, 64, 96):
-        got = predictors._pad_frames(*short, frames)
+        got = data.extend_frames(short, frames)
         want = data.pad(raws, length=frames)
         for g, w in zip(got, want, strict=True):
             assert g.dtype == w.dtype and g.shape == w.shape
             np.testing.assert_allclose(g, w, rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match="cannot extend 63 frames to 62"):
+        data.extend_frames(short, 62)
 
 
 def test_chunks_and_frame_buckets_change_no_prediction():
