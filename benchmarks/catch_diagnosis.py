@@ -4,8 +4,9 @@
         --joint-accel 10 --control-latency 6 --json OUT.json
 
 Runs the catch loop of ``sims.catch`` (the same worlds as ``python -m sims.catch`` with the same seed and loop
-flags, which it takes too: ``sims.catch.add_loop_args``) and, beside each world's outcome, measures the arm's target (the predicted interception point, MuJoCo
-world, z up) against where the object really comes down through the catch height (``World.crossing_point``):
+flags, which it takes too: ``sims.catch.add_loop_args``) and, beside each world's outcome, measures the arm's
+target (the predicted interception point, MuJoCo world, z up) against where the object really comes down
+through the catch height (``World.crossing_point``):
 
 - ``settle_lead_s``: how long before the crossing the target came within ``tol`` (half the basket radius, the
   tolerance ``sims.catch.classify`` calls a miss) and stayed there up to the crossing (0: never settled);

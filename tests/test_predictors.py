@@ -1,5 +1,6 @@
-"""jaxnae.predictors' batch runner (and data.extend_frames, the padding it uses): throws a chunk at a time, frames padded to a multiple of FRAME_BUCKET so that
-objects and splits share compiled shapes, outputs cut back; none of this may change a prediction."""
+"""jaxnae.predictors' batch runner (and data.extend_frames, the padding it uses): throws a chunk at a time,
+frames padded to a multiple of FRAME_BUCKET so that objects and splits share compiled shapes, outputs cut back;
+none of this may change a prediction."""
 import jax
 import numpy as np
 import pytest
