@@ -42,12 +42,13 @@ train sim_nae_df 1 --model nae_df --init-from "$runs/sim_nae/best.npz" --train-f
   --w-filter 0.05 --lr 3e-4 "${simflags[@]}"
 # fine-tuning on 10% of the real train split (one minibatch per epoch)
 train ft_nae_df 100 --model nae_df --init-from "$runs/sim_nae_df/best.npz" --w-filter 0.05 "${ftflags[@]}"
-# the candidate to ship (#7: if it beats the shipped file): the pretrained NAE-DF fine-tuned on all of the train split
-train ft100_nae_df 40 --model nae_df --init-from "$runs/sim_nae_df/best.npz" --w-filter 0.05 "${ftflags[@]}" \
-  --train-fraction 1  # (the last value of a repeated flag wins)
 # the same 10% without pretraining: NAE from scratch, then NAE-DF from it
 train real10_nae 400 --model nae --data "$data" --train-fraction 0.1 --eval-every 20
 train real10_nae_df 100 --model nae_df --init-from "$runs/real10_nae/best.npz" --w-filter 0.05 "${ftflags[@]}"
+# last, the longest stage: the candidate to ship (#7: if it beats the shipped file), the pretrained NAE-DF
+# fine-tuned on all of the train split
+train ft100_nae_df 40 --model nae_df --init-from "$runs/sim_nae_df/best.npz" --w-filter 0.05 "${ftflags[@]}" \
+  --train-fraction 1  # (the last value of a repeated flag wins)
 
 # every variant through the evaluation on the real validation split; shipped = trained on all of the train split
 variants="sim_only sim_then_real10 real10 sim_then_real100 real100_shipped"
