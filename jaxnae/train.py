@@ -33,56 +33,113 @@ DATA_HELP = ("the paper's dataset folder, e.g. ../shared/data/nae_paper_dataset/
 
 
 class Config(NamedTuple):
-    """Everything a training run depends on (saved as config.json and inside every checkpoint)."""
+    """Everything a training run depends on (saved as config.json and inside every checkpoint).
 
-    data: str | None = None  # dataset root (folders trimmed_<Object>_<N>); None: simulated throws
+    Units and meanings: ``FIELD_HELP`` below (also the ``--help`` text of each flag).
+    """
+
+    data: str | None = None
     object: str = "Banana"
-    model: str = "nae_df"  # "nae" or "nae_df"
+    model: str = "nae_df"
     out: str = "runs/default"
     epochs: int = 300
     batch_size: int = 32
     lr: float = 1e-3
-    filter_lr_scale: float = 100.0  # NAE-DF: the noise head's and Q's learning rate is lr × this (see make_optimizer)
+    filter_lr_scale: float = 100.0
     end_lr_ratio: float = 0.05
     warmup_epochs: int = 5
     weight_decay: float = 1e-4
     clip_norm: float = 1.0
-    ema_epochs: float = 0.0  # > 0: validate and keep as best the parameters' moving average over about this many epochs
+    ema_epochs: float = 0.0
     width: int = 128
     layers: int = 2
-    splits: int = 4  # free-running starts per throw and step (L2, L4)
-    horizon_s: float = 0.3  # s, L2's error scale grows with the time ahead (0: off); see jaxnae.losses
+    splits: int = 4
+    horizon_s: float = 0.3
     w_teacher: float = 1.0
     w_free: float = 1.0
     w_recon: float = 0.1
-    w_filter: float = 0.01  # used by nae_df only
-    l4: str = "nll"  # "nll" or "paper"
+    w_filter: float = 0.01
+    l4: str = "nll"
     gamma: float = 1.0
-    scale_position: float = 0.02  # m
-    scale_velocity: float = 0.2  # m/s
-    scale_acceleration: float = 2.0  # m/s²
-    max_angle: float = math.pi  # rad, augmentation rotation about y
-    shift_xz: float = 0.5  # m
-    shift_y: float = 0.1  # m
-    position_std: float = 1e-3  # m, NAE-DF's measured position noise
-    init_q_std_position: float = nae_df.INIT_Q_STD[0]  # m per step: NAE-DF's process noise Q at the start
-    init_q_std_velocity: float = 0.01  # m/s per step (Q is learned if learn_q; nae_df.init's 1e-3 suits start_window 0)
-    init_q_std_acceleration: float = nae_df.INIT_Q_STD[2]  # m/s² per step
-    init_r_std: float = 1.0  # m/s²: NAE-DF's acceleration noise R_t at the start (nae_df.init's 3 suits start_window 0)
-    causal_window: int = states.CAUSAL_WINDOW  # frames of the causal quadratic fit of the input states
-    measured_start: bool = False  # physics steps start from the measured position, not the fitted one
-    start_window: int = 8  # > 0: physics steps start from p, v fitted to this many frames with NAE's accelerations
+    scale_position: float = 0.02
+    scale_velocity: float = 0.2
+    scale_acceleration: float = 2.0
+    max_angle: float = math.pi
+    shift_xz: float = 0.5
+    shift_y: float = 0.1
+    position_std: float = 1e-3
+    init_q_std_position: float = nae_df.INIT_Q_STD[0]
+    init_q_std_velocity: float = 0.01  # nae_df.init's 1e-3 suits start_window 0
+    init_q_std_acceleration: float = nae_df.INIT_Q_STD[2]
+    init_r_std: float = 1.0  # nae_df.init's 3 suits start_window 0
+    causal_window: int = states.CAUSAL_WINDOW
+    measured_start: bool = False
+    start_window: int = 8
     learn_q: bool = True
-    aligned_acceleration: bool = True  # NAE-DF fuses NAE's estimate for the step t → t+1 at frame t (nae_df doc)
-    nae_start: bool = True  # NAE-DF predicts from NAE's (p, v) with the filter's covariance (nae_df doc)
+    aligned_acceleration: bool = True
+    nae_start: bool = True
     seed: int = 0
     split_seed: int = 0
     val_fraction: float = 0.1
-    train_fraction: float = 1.0  # share of the train split used (seeded by split_seed; e.g. 0.1 to fine-tune)
-    eval_every: int = 10  # epochs between validation Leading Time evaluations
-    init_from: str = ""  # a checkpoint whose NAE weights start this run (e.g. NAE for NAE-DF; NAE-DF: all weights)
+    train_fraction: float = 1.0
+    eval_every: int = 10
+    init_from: str = ""
     skip_bad: bool = False
-    sim_throws: int = 512  # simulated throws when --data is not given
+    sim_throws: int = 512
+
+
+FIELD_HELP = {
+    "data": DATA_HELP + "; without it, throws are simulated (needs the [sim] extra)",
+    "object": f"one of {data.OBJECTS}, a comma-separated list of them, or all (trained together)",
+    "model": "nae or nae_df",
+    "out": "output folder (metrics.jsonl, last.npz, best.npz, config.json)",
+    "epochs": "epochs in all; a cosine schedule over them, so --resume with a larger value stretches it",
+    "batch_size": "throws per minibatch",
+    "lr": "peak learning rate (AdamW), after the warm-up",
+    "filter_lr_scale": "NAE-DF: the noise head's and Q's learning rate is lr times this",
+    "end_lr_ratio": "the cosine schedule ends at lr times this",
+    "warmup_epochs": "epochs of linear warm-up from 0 to lr",
+    "weight_decay": "AdamW's decoupled weight decay",
+    "clip_norm": "gradients clipped to this global norm",
+    "ema_epochs": "> 0: validate and keep as best the parameters' moving average over about this many epochs",
+    "width": "width of the encoder's embedding and of each LSTM layer (the paper's 128)",
+    "layers": "stacked LSTM layers, each --width wide",
+    "splits": "free-running starts per throw and step (L2, L4)",
+    "horizon_s": "s; > 0: L2's position error scale grows as 1 + (ahead/horizon_s)^2, velocity's as "
+                 "1 + ahead/horizon_s (jaxnae.losses); 0: off",
+    "w_teacher": "weight of L1, one-step teacher forcing",
+    "w_free": "weight of L2, multi-step free running",
+    "w_recon": "weight of L3, reconstruction",
+    "w_filter": "weight of L4, NAE-DF's filter loss (nae_df only)",
+    "l4": "nll (exact Gaussian negative log-likelihood) or paper (Mahalanobis + gamma det)",
+    "gamma": "the det weight of --l4 paper",
+    "scale_position": "m, the unit of position errors in L1/L2",
+    "scale_velocity": "m/s, the unit of velocity errors in L1/L2",
+    "scale_acceleration": "m/s^2, the unit of acceleration errors in L1/L2",
+    "max_angle": "rad, augmentation: random rotation about the vertical (y) axis within +-this",
+    "shift_xz": "m, augmentation: random horizontal translation within +-this",
+    "shift_y": "m, augmentation: random vertical translation within +-this",
+    "position_std": "m, NAE-DF's measured position noise while frames arrive",
+    "init_q_std_position": "m per step, NAE-DF's process noise Q at the start (learned with --learn-q)",
+    "init_q_std_velocity": "m/s per step, NAE-DF's process noise Q at the start",
+    "init_q_std_acceleration": "m/s^2 per step, NAE-DF's process noise Q at the start",
+    "init_r_std": "m/s^2, NAE-DF's acceleration noise R_t at the start",
+    "causal_window": "frames of the causal quadratic fit of the input states",
+    "measured_start": "physics steps start from the measured position, not the fitted one",
+    "start_window": "0: physics steps start from the causal quadratic fit's p, v; W > 0 (at most "
+                    "--causal-window): from p, v fitted to the last W frames with NAE's own accelerations",
+    "learn_q": "NAE-DF learns Q's diagonal (else it stays at its initial value)",
+    "aligned_acceleration": "NAE-DF fuses NAE's estimate for the step t -> t+1 at frame t (jaxnae.nae_df)",
+    "nae_start": "NAE-DF predicts from NAE's (p, v) with the filter's covariance (jaxnae.nae_df)",
+    "seed": "the run's key: initial parameters, minibatch order, augmentation (and the simulated throws)",
+    "split_seed": "the train/validation split and --train-fraction's subset",
+    "val_fraction": "share of each object's throws held out for validation",
+    "train_fraction": "share of the train split used (seeded by --split-seed; e.g. 0.1 to fine-tune)",
+    "eval_every": "epochs between validation Leading Time evaluations",
+    "init_from": "a checkpoint whose NAE weights start this run (NAE for NAE-DF; an NAE-DF file: all weights)",
+    "skip_bad": "skip bad dataset files (missing key, wrong shape, non-finite value, too short; listed) instead of stopping",
+    "sim_throws": "simulated throws when --data is not given (cached in .cache/sim)",
+}
 
 
 class TrainState(NamedTuple):
@@ -523,17 +580,13 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m jaxnae.train", description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     defaults = Config()
-    helps = {"data": DATA_HELP + "; without it, throws are simulated (needs the [sim] extra)",
-             "object": f"one of {data.OBJECTS}, a comma-separated list of them, or all (trained together)", "model": "nae or nae_df", "out": "output folder",
-             "start_window": "0: physics steps start from the causal quadratic fit's p, v; W > 0 (at most "
-                             "--causal-window): from p, v fitted to the last W frames with NAE's own accelerations"}
     for name, value in defaults._asdict().items():
         flag = "--" + name.replace("_", "-")
         if isinstance(value, bool):
-            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=value, help=helps.get(name, name))
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=value, help=FIELD_HELP[name])
         else:
             kind = type(value) if value is not None else str
-            p.add_argument(flag, type=kind, default=value, help=helps.get(name, name.replace("_", " ")))
+            p.add_argument(flag, type=kind, default=value, help=FIELD_HELP[name])
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.npz")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--devices", type=int, default=1,

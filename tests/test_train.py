@@ -184,6 +184,20 @@ def test_filter_options_default_on_for_new_runs_and_off_for_older_files():
     assert args.aligned_acceleration is False and args.nae_start is False
 
 
+def test_every_config_field_is_a_flag_with_its_own_help():
+    """``--help`` documents every Config field (FIELD_HELP has exactly the fields, none left as a bare name), and
+    each flag parses into its field with the field's default."""
+    assert set(train.FIELD_HELP) == set(train.Config._fields)
+    actions = {a.dest: a for a in train._parser()._actions}
+    for name, default in train.Config()._asdict().items():
+        action = actions[name]
+        assert action.option_strings[0] == "--" + name.replace("_", "-")
+        assert action.help == train.FIELD_HELP[name] and len(action.help) > len(name) + 5, name
+        assert action.default == default
+    args = train._parser().parse_args(["--lr", "3e-4", "--start-window", "4", "--no-learn-q"])
+    assert (args.lr, args.start_window, args.learn_q) == (3e-4, 4, False)
+
+
 @pytest.mark.parametrize("scale", [100.0, 1.0])
 def test_filter_noise_takes_its_own_learning_rate(scale):
     """The first AdamW step moves every parameter by lr (unit gradients, bias-corrected): NAE-DF's noise head
