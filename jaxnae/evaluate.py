@@ -316,13 +316,13 @@ def main(argv=None) -> int:
     p.add_argument("--data", required=True, help="dataset root with trimmed_<Object>_<N> folders (y up, 120 Hz)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--checkpoints", default=DEFAULT_CHECKPOINTS, help="folder with <method>/<Object>.npz")
-    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS, help="predictors to evaluate")
     p.add_argument("--objects", nargs="+", default=None, help="objects to evaluate (default: all present)")
     p.add_argument("--split", default="auto", choices=("auto", "all", "train", "val"),
                    help="auto: the throws no loaded checkpoint was trained on")
     p.add_argument("--skip-bad", action="store_true", help="skip and list bad files instead of stopping")
     p.add_argument("--no-generalization", action="store_true", help="skip the train-i/test-j matrix (Fig. 9)")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     try:
         run(args.data, args.out, args.methods, args.checkpoints, args.objects, args.split, args.skip_bad,

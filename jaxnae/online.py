@@ -396,16 +396,19 @@ def stdin_stream(checkpoint: str, horizon: int, workspace, inp=sys.stdin, outp=s
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m jaxnae.online", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m jaxnae.online", description=__doc__.split("\n")[0],
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     src = ap.add_mutually_exclusive_group(required=True)
     src.add_argument("--replay", metavar="FILE.npz", help="replay a recorded throw (the dataset's npz layout)")
     src.add_argument("--stdin", action="store_true", help="read lines 't x y z', write one JSON line per frame")
     ap.add_argument("--checkpoint", help="default: checkpoints/nae_df/<Object>.npz, the object read from the "
                     "replayed file's name (Banana otherwise)")
     ap.add_argument("--plot", metavar="PNG", help="with --replay: save the predicted goal over time")
-    ap.add_argument("--horizon", type=int, default=120, help="look-ahead steps (default 120 = 1 s)")
-    ap.add_argument("--sphere", nargs=4, type=float, metavar=("CX", "CY", "CZ", "R"))
-    ap.add_argument("--box", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"))
+    ap.add_argument("--horizon", type=int, default=120, help="look-ahead steps (120 = 1 s)")
+    ap.add_argument("--sphere", nargs=4, type=float, metavar=("CX", "CY", "CZ", "R"),
+                    help="workspace: a sphere, centre and radius in m (dataset frame, y up)")
+    ap.add_argument("--box", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+                    help="workspace: an axis-aligned box, low and high corners in m (dataset frame, y up)")
     ap.add_argument("--plane", nargs=6, type=float, metavar=("PX", "PY", "PZ", "NX", "NY", "NZ"),
                     help="workspace: the half-space (x - p)·n ≤ 0 (default: below y = 1 m)")
     ap.add_argument("--trajectory", action="store_true", help="with --stdin: add the predicted positions")

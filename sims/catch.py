@@ -862,17 +862,19 @@ def loop_config(ap: argparse.ArgumentParser, args) -> tuple:
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m sims.catch", description=__doc__.split("\n")[0])
-    ap.add_argument("--object", required=True, choices=objects.NAMES)
-    ap.add_argument("--predictor", nargs="+", default=["oracle"], choices=PREDICTORS)
-    ap.add_argument("--n", type=int, default=4096)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--chunk", type=int, default=512)
+    ap = argparse.ArgumentParser(prog="python -m sims.catch", description=__doc__.split("\n")[0],
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--object", required=True, choices=objects.NAMES, help="the thrown object")
+    ap.add_argument("--predictor", nargs="+", default=["oracle"], choices=PREDICTORS,
+                    help="one or more; each catches the same worlds (oracle: the true future)")
+    ap.add_argument("--n", type=int, default=4096, help="worlds (throws) per predictor")
+    ap.add_argument("--seed", type=int, default=0, help="world i is drawn from fold_in(PRNGKey(seed), i)")
+    ap.add_argument("--chunk", type=int, default=512, help="worlds per compiled batch (memory, not results)")
     ap.add_argument("--checkpoint", help="for nae/nae_df/svr/ekf (default checkpoints/<predictor>/Banana.npz)")
     ap.add_argument("--json", required=True, help="write the summary here (merged into an existing file)")
     ap.add_argument("--video", metavar="OUT.mp4", help="also render the first --video-n worlds of each predictor "
                     "(OUT_<predictor>.mp4; MUJOCO_GL=egl and imageio-ffmpeg, the [catch] extra)")
-    ap.add_argument("--video-n", type=int, default=6)
+    ap.add_argument("--video-n", type=int, default=6, help="worlds per predictor in the video")
     add_loop_args(ap)
     args = ap.parse_args(argv)
     config, pose = loop_config(ap, args)

@@ -550,14 +550,17 @@ def ensure_dataset(object_name: str, n: int, root: str, seed: int = 0) -> str:
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description="Simulate throws with MJX into the dataset's npz layout.")
-    ap.add_argument("--object", required=True, choices=objects.NAMES)
-    ap.add_argument("--n", type=int, default=4096)
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--seed", type=int, default=0)
+    ap = argparse.ArgumentParser(prog="python -m sims.throws",
+                                 description="Simulate throws with MJX into the dataset's npz layout.",
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--object", required=True, choices=objects.NAMES, help="the thrown object")
+    ap.add_argument("--n", type=int, default=4096, help="throws to write (worlds that explode are dropped, reported and replaced)")
+    ap.add_argument("--out", required=True,
+                    help="dataset root: writes OUT/trimmed_<Object>_<n>/*.npz, y up, 120 Hz, metres")
+    ap.add_argument("--seed", type=int, default=0, help="deterministic by seed")
     ap.add_argument("--wind", type=float, default=0.0, help="max horizontal wind per axis, m/s")
     ap.add_argument("--drop-prob", type=float, default=0.0, help="mocap dropped-frame probability")
-    ap.add_argument("--chunk", type=int, default=CHUNK)
+    ap.add_argument("--chunk", type=int, default=CHUNK, help="worlds per compiled batch (memory, not results)")
     ap.add_argument("--devices", type=int, default=1,
                     help="devices to split each chunk's worlds over (jaxnae.sharding); the chunk must divide")
     args = ap.parse_args(argv)
