@@ -8,6 +8,8 @@ goes to a temporary file in the same folder and is renamed into place, so a read
 from __future__ import annotations
 
 import json
+import zipfile
+import zlib
 
 import jax
 import numpy as np
@@ -35,6 +37,21 @@ def _write(path: str, arrays: dict, meta: dict, dtype=None, min_ndim: int = 0) -
     atomic.write_npz(path, arrays, compressed=True, durable=True)
 
 
+def _read(path: str, names=None) -> tuple[dict, dict]:
+    """(arrays, meta) of the checkpoint at ``path`` (only the arrays in ``names`` if given); a file that is
+    missing, not an npz, or not a jaxnae checkpoint gets a ValueError naming it."""
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            raw_meta = archive[_META].tobytes() if _META in archive.files else None
+            arrays = {k: archive[k] for k in archive.files if k != _META and (names is None or k in names)}
+        meta = None if raw_meta is None else json.loads(raw_meta.decode())
+    except (OSError, EOFError, ValueError, zipfile.BadZipFile, zlib.error) as exc:
+        raise ValueError(f"{path}: cannot be read as a checkpoint ({type(exc).__name__}: {exc})") from exc
+    if meta is None:
+        raise ValueError(f"{path}: not a jaxnae checkpoint (no metadata)")
+    return arrays, meta
+
+
 def compact(src: str, dst: str, dtype=np.float16) -> None:
     """Rewrite checkpoint ``src`` as ``dst`` with its weight matrices (floating, 2-d or more) stored as ``dtype``;
     vectors (normalisation statistics in metres and m/s, biases, noise scales) stay as they are. Loads back as
@@ -43,25 +60,18 @@ def compact(src: str, dst: str, dtype=np.float16) -> None:
     The shipped checkpoints are stored this way: the matrices are almost all of the bytes, and a float16
     normalisation mean would move positions by up to a millimetre, a tenth of the Leading Time's 1 cm ball.
     """
-    with np.load(src, allow_pickle=False) as archive:
-        stored = {k: archive[k] for k in archive.files}
-    meta = json.loads(stored.pop(_META).tobytes().decode())
+    stored, meta = _read(src)
     meta["stored_dtype"] = np.dtype(dtype).name + " (matrices)"
     _write(dst, stored, meta, dtype, min_ndim=2)
 
 
 def read_meta(path: str) -> dict:
-    with np.load(path, allow_pickle=False) as archive:
-        if _META not in archive.files:
-            raise ValueError(f"{path}: not a jaxnae checkpoint (no metadata)")
-        return json.loads(archive[_META].tobytes().decode())
+    return _read(path, names=())[1]
 
 
 def load(path: str, template):
     """(tree shaped like ``template`` with float32 leaves, meta)."""
-    with np.load(path, allow_pickle=False) as archive:
-        stored = {k: archive[k] for k in archive.files}
-    meta = json.loads(stored.pop(_META).tobytes().decode())
+    stored, meta = _read(path)
     leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
     out = []
     for key_path, leaf in leaves:

@@ -1,6 +1,7 @@
 import glob
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -107,6 +108,30 @@ def test_checkpoint_round_trip_and_mismatch(tmp_path):
     assert os.stat(path).st_mode & 0o777 == 0o644  # readable by others, unlike mkstemp's 0600
     with pytest.raises(ValueError, match="shape"):
         checkpoint.load(path, {"a": np.zeros((3, 2)), "b": tree["b"]})
+
+
+@pytest.mark.parametrize("kind", ["missing", "garbage", "pickled", "truncated", "plain_npz"])
+def test_unreadable_checkpoint_is_refused_by_name(tmp_path, kind):
+    """Every way a checkpoint file can be wrong gets a ValueError naming the file (load, read_meta and compact)."""
+    tree = {"a": np.arange(6.0)}
+    good = str(tmp_path / "good.npz")
+    checkpoint.save(good, tree, {"epoch": 1})
+    path = str(tmp_path / f"{kind}.npz")
+    if kind == "garbage":
+        open(path, "w").write("not an archive")
+    elif kind == "pickled":
+        np.save(open(path, "wb"), np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    elif kind == "truncated":
+        open(path, "wb").write(open(good, "rb").read()[:200])
+    elif kind == "plain_npz":
+        np.savez(path, a=np.arange(6.0))
+    reason = "not a jaxnae checkpoint" if kind == "plain_npz" else "cannot be read as a checkpoint"
+    for read in (lambda: checkpoint.load(path, tree), lambda: checkpoint.read_meta(path),
+                 lambda: checkpoint.compact(path, str(tmp_path / "out.npz"))):
+        with pytest.raises(ValueError, match=re.escape(f"{path}: {reason}")):
+            read()
+    assert not os.path.exists(tmp_path / "out.npz")
+    assert checkpoint.read_meta(good) == {"epoch": 1}
 
 
 def test_compact_checkpoint_stores_float16_and_loads_float32(tmp_path):
