@@ -160,6 +160,30 @@ class TrainData(NamedTuple):
     length: jax.Array  # [N]
 
 
+def check_config(config: Config) -> None:
+    """Raise ValueError naming the first setting that cannot train (before anything is loaded or written)."""
+    predictors.check_model_config(model_config(config))
+    at_least = {"epochs": 1, "batch_size": 1, "width": 1, "layers": 1, "splits": 1, "eval_every": 1,
+                "warmup_epochs": 0, "sim_throws": 1}
+    positive = ("lr", "filter_lr_scale", "clip_norm", "scale_position", "scale_velocity", "scale_acceleration",
+                "position_std", "init_q_std_position", "init_q_std_velocity", "init_q_std_acceleration",
+                "init_r_std")
+    non_negative = ("end_lr_ratio", "weight_decay", "ema_epochs", "horizon_s", "w_teacher", "w_free", "w_recon",
+                    "w_filter", "gamma", "max_angle", "shift_xz", "shift_y")
+    values = config._asdict()
+    problems = [f"{k} = {values[k]}: must be at least {m}" for k, m in at_least.items() if not values[k] >= m]
+    problems += [f"{k} = {values[k]}: must be > 0" for k in positive if not values[k] > 0]
+    problems += [f"{k} = {values[k]}: must be >= 0" for k in non_negative if not values[k] >= 0]
+    if config.l4 not in ("nll", "paper"):
+        problems.append(f"l4 = {config.l4!r}: must be 'nll' or 'paper'")
+    if not 0.0 <= config.val_fraction < 1.0:
+        problems.append(f"val_fraction = {config.val_fraction}: must be in [0, 1)")
+    if not 0.0 < config.train_fraction <= 1.0:
+        problems.append(f"train_fraction = {config.train_fraction}: must be in (0, 1]")
+    if problems:
+        raise ValueError("; ".join(problems))
+
+
 def model_config(config: Config) -> predictors.ModelConfig:
     return predictors.ModelConfig(model=config.model, width=config.width, layers=config.layers,
                                   causal_window=config.causal_window, measured_start=config.measured_start,
@@ -491,7 +515,7 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
     """
     from tqdm import tqdm
 
-    os.makedirs(config.out, exist_ok=True)
+    check_config(config)
     train_ds, val_ds, skipped = load_training_data(config)
     for path, reason in skipped:
         print(f"skipped {reason}", file=sys.stderr)
@@ -519,6 +543,7 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
         print(f"resumed from {last_path} at epoch {int(state.epoch)}", file=sys.stderr)
     elif config.init_from:
         state = init(jax.random.PRNGKey(config.seed), _warm_start(state.params, config.init_from))
+    os.makedirs(config.out, exist_ok=True)
     atomic.write_json(os.path.join(config.out, "config.json"), config._asdict())
     log_path = os.path.join(config.out, "metrics.jsonl")
     if not resumed and os.path.exists(log_path):
@@ -601,7 +626,7 @@ def main(argv=None) -> int:
     fields = {k: getattr(args, k) for k in Config._fields}
     config = Config(**fields)
     try:
-        predictors.check_model_config(model_config(config))
+        check_config(config)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
