@@ -877,6 +877,8 @@ def main(argv=None) -> None:
     ap.add_argument("--video-n", type=int, default=6, help="worlds per predictor in the video")
     add_loop_args(ap)
     args = ap.parse_args(argv)
+    if args.n < 1 or args.chunk < 1 or args.video_n < 0:
+        ap.error(f"--n {args.n} --chunk {args.chunk} --video-n {args.video_n}: need n, chunk >= 1 and video-n >= 0")
     config, pose = loop_config(ap, args)
     result = {}
     if os.path.exists(args.json):

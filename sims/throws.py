@@ -487,6 +487,8 @@ def simulate_to_dir(object_name: str, n: int, out: str, seed: int = 0, ranges: R
     in the folder (its presence marks the folder complete). ``mesh``: worlds of a chunk split over its
     devices (the chunk must divide by their number).
     """
+    if n < 1 or chunk < 1:
+        raise ValueError(f"n = {n}, chunk = {chunk}: both must be at least 1")
     sim = build(object_name, ranges)
     name = objects.get(object_name).file_name
     folder = os.path.join(out, folder_name(object_name, n))
@@ -564,6 +566,10 @@ def main(argv=None) -> None:
     ap.add_argument("--devices", type=int, default=1,
                     help="devices to split each chunk's worlds over (jaxnae.sharding); the chunk must divide")
     args = ap.parse_args(argv)
+    if args.n < 1 or args.chunk < 1:
+        ap.error(f"--n {args.n} --chunk {args.chunk}: both must be at least 1")
+    if not (0.0 <= args.drop_prob < 1.0 and args.wind >= 0.0):
+        ap.error(f"--drop-prob {args.drop_prob} --wind {args.wind}: need 0 <= drop-prob < 1 and wind >= 0 m/s")
     ranges = Ranges(wind=args.wind, drop_prob=args.drop_prob)
     mesh = sharding.make_mesh(args.devices)
     sharding.check_divisible(min(args.chunk, args.n), mesh, "--chunk (worlds per compiled batch)")

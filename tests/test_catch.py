@@ -364,7 +364,7 @@ def test_cli_keeps_the_part_of_a_run_that_was_stopped(tmp_path, monkeypatch):
     assert (got["newton"]["joint_accel"], got["newton"]["control_latency"], got["newton"]["law_power"]) == (
         6.0, 4, 1.0)
     for bad in (["--align", "1.5"], ["--follow", "-0.1"], ["--follow", "0.1", "--follow-lead", "2"],
-                ["--joint-accel", "0"], ["--control-latency", "-1"]):
+                ["--joint-accel", "0"], ["--control-latency", "-1"], ["--chunk", "0"], ["--n", "0"]):
         with pytest.raises(SystemExit):
             catch.main(["--object", "banana", "--n", "1", "--json", str(tmp_path / "x.json"), *bad])
     done = np.concatenate(chunks[:2])

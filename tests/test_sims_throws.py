@@ -87,6 +87,19 @@ def test_ensure_dataset_caches(written):
         assert json.load(f)["release_profile"]["lateral_centre"] == throws.PROFILES["banana"].lateral_centre
 
 
+@pytest.mark.parametrize("flags", [["--n", "0"], ["--chunk", "0"], ["--drop-prob", "1.5"], ["--wind", "-1"]])
+def test_cli_refuses_bad_counts_and_ranges_by_flag(tmp_path, flags, capsys):
+    out = tmp_path / "sim"
+    with pytest.raises(SystemExit) as exit_info:
+        throws.main(["--object", "banana", "--n", "2", "--out", str(out), *flags])
+    assert exit_info.value.code == 2 and flags[0] in capsys.readouterr().err
+    assert not out.exists()
+    for n, chunk in ((0, 8), (2, 0)):  # the library call too (chunk 0 looped forever)
+        with pytest.raises(ValueError, match="at least 1"):
+            throws.simulate_to_dir("banana", n, str(out), chunk=chunk, progress=False)
+    assert not out.exists()
+
+
 def test_randomisation_stays_in_ranges():
     sim = throws.build("bottle", throws.Ranges(wind=2.0))
     keys = throws.world_keys(5, 0, 4000)
