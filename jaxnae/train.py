@@ -93,7 +93,8 @@ FIELD_HELP = {
     "object": f"one of {data.OBJECTS}, a comma-separated list of them, or all (trained together)",
     "model": "nae or nae_df",
     "out": "output folder (metrics.jsonl, last.npz, best.npz, config.json)",
-    "epochs": "epochs in all; a cosine schedule over them, so --resume with a larger value stretches it",
+    "epochs": "epochs in all; a cosine schedule over them, so --resume with a larger value stretches it (0, with "
+              "--init-from: validate the starting point only)",
     "batch_size": "throws per minibatch",
     "lr": "peak learning rate (AdamW), after the warm-up",
     "filter_lr_scale": "NAE-DF: the noise head's and Q's learning rate is lr times this",
@@ -163,8 +164,8 @@ class TrainData(NamedTuple):
 def check_config(config: Config) -> None:
     """Raise ValueError naming the first setting that cannot train (before anything is loaded or written)."""
     predictors.check_model_config(model_config(config))
-    at_least = {"epochs": 1, "batch_size": 1, "width": 1, "layers": 1, "splits": 1, "eval_every": 1,
-                "warmup_epochs": 0, "sim_throws": 1}
+    at_least = {"batch_size": 1, "width": 1, "layers": 1, "splits": 1, "eval_every": 1, "warmup_epochs": 0,
+                "sim_throws": 1}
     positive = ("lr", "filter_lr_scale", "clip_norm", "scale_position", "scale_velocity", "scale_acceleration",
                 "position_std", "init_q_std_position", "init_q_std_velocity", "init_q_std_acceleration",
                 "init_r_std")
@@ -172,6 +173,9 @@ def check_config(config: Config) -> None:
                     "w_filter", "gamma", "max_angle", "shift_xz", "shift_y")
     values = config._asdict()
     problems = [f"{k} = {values[k]}: must be at least {m}" for k, m in at_least.items() if not values[k] >= m]
+    if not config.epochs >= (0 if config.init_from else 1):
+        problems.append(f"epochs = {config.epochs}: must be at least 1 (0 only with --init-from: then the starting "
+                        "point is validated and kept as best.npz)")
     problems += [f"{k} = {values[k]}: must be > 0" for k in positive if not values[k] > 0]
     problems += [f"{k} = {values[k]}: must be >= 0" for k in non_negative if not values[k] >= 0]
     if config.l4 not in ("nll", "paper"):

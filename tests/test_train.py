@@ -223,9 +223,10 @@ def test_every_config_field_is_a_flag_with_its_own_help():
     assert (args.lr, args.start_window, args.learn_q) == (3e-4, 4, False)
 
 
-@pytest.mark.parametrize("bad", [{"epochs": 0}, {"batch_size": 0}, {"lr": -1e-3}, {"lr": float("nan")},
-                                 {"eval_every": 0}, {"l4": "mse"}, {"train_fraction": 0.0}, {"val_fraction": 1.0},
-                                 {"position_std": 0.0}, {"w_filter": -1.0}, {"start_window": 99}])
+@pytest.mark.parametrize("bad", [{"epochs": 0}, {"epochs": -1, "init_from": "nae.npz"}, {"batch_size": 0},
+                                 {"lr": -1e-3}, {"lr": float("nan")}, {"eval_every": 0}, {"l4": "mse"},
+                                 {"train_fraction": 0.0}, {"val_fraction": 1.0}, {"position_std": 0.0},
+                                 {"w_filter": -1.0}, {"start_window": 99}])
 def test_a_setting_that_cannot_train_is_refused_by_name_before_anything_is_written(synthetic_root, tmp_path, bad):
     out = tmp_path / "run"
     config = train.Config(data=synthetic_root, out=str(out), **bad)
@@ -234,6 +235,7 @@ def test_a_setting_that_cannot_train_is_refused_by_name_before_anything_is_writt
         train.run(config)
     assert not out.exists()
     train.check_config(train.Config())  # the defaults pass
+    train.check_config(train.Config(epochs=0, init_from="nae.npz"))  # a fine-tune's starting point only
 
 
 @pytest.mark.parametrize("scale", [100.0, 1.0])
