@@ -138,7 +138,8 @@ FIELD_HELP = {
     "train_fraction": "share of the train split used (seeded by --split-seed; e.g. 0.1 to fine-tune)",
     "eval_every": "epochs between validation Leading Time evaluations",
     "init_from": "a checkpoint whose NAE weights start this run (NAE for NAE-DF; an NAE-DF file: all weights)",
-    "skip_bad": "skip bad dataset files (missing key, wrong shape, non-finite value, too short; listed) instead of stopping",
+    "skip_bad": "skip bad dataset files (missing key, wrong shape, non-finite value, too short; listed) instead of "
+                "stopping",
     "sim_throws": "simulated throws when --data is not given (cached in .cache/sim)",
 }
 

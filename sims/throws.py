@@ -556,7 +556,8 @@ def main(argv=None) -> None:
                                  description="Simulate throws with MJX into the dataset's npz layout.",
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--object", required=True, choices=objects.NAMES, help="the thrown object")
-    ap.add_argument("--n", type=int, default=4096, help="throws to write (worlds that explode are dropped, reported and replaced)")
+    ap.add_argument("--n", type=int, default=4096,
+                    help="throws to write (worlds that explode are dropped, reported and replaced)")
     ap.add_argument("--out", required=True,
                     help="dataset root: writes OUT/trimmed_<Object>_<n>/*.npz, y up, 120 Hz, metres")
     ap.add_argument("--seed", type=int, default=0, help="deterministic by seed")
