@@ -5,6 +5,14 @@ dataset (``origin/trimmed_<Object>_<N>/trimmed_<Object>_<i>.npz``): ``time_step`
 ``position`` (T, 3) metres with the **y axis up** (gravity along -y), ``quaternion`` (T, 4) and
 ``frame_num`` (T,), all recorded by motion capture at 120 Hz.
 
+The quaternion's component order, which the source does not document, is **(x, y, z, w)**, scalar last
+(:data:`QUATERNION_ORDER`; :func:`rotation_matrices` turns it into world-from-body matrices). Measured, not
+assumed: the tracked point sits at a fixed offset from the object's centre of mass, so per throw the
+positions fit p(t) = cubic(t) + R(t) r with one body-frame r per throw. Read as (x, y, z, w), the fit explains
+61-95% (median per object) of what the cubic leaves and the r of different throws agree to 0.2-0.9 cm (median
+spread; the water-filled bottle 2.2 cm); read as (w, x, y, z), 11-37% and 0.4-2.8 cm (``python -m
+benchmarks.quaternion_order``, ``benchmarks/results/quaternion_order.md``).
+
 Inside jaxnae a batch of throws is one :class:`Trajectories`: arrays ``[batch, time, ...]`` padded to a
 common length with a mask, time in seconds since each throw's first frame. Nothing is truncated away.
 """
@@ -23,6 +31,7 @@ OBJECTS = ("Bamboo", "Banana", "Bottle", "Gourd", "Green", "Paige")
 FRAME_DT = 1.0 / 120.0  # seconds between mocap frames
 MIN_FRAMES = 12  # the evaluation observes at least 10 frames and predicts at least one more
 GRAVITY = np.array([0.0, -9.81, 0.0])  # m/s², y up
+QUATERNION_ORDER = "x,y,z,w"  # the files' quaternion components, scalar last (see the module docstring)
 
 _REQUIRED = {"time_step": 1, "position": 2, "quaternion": 2}
 _WIDTH = {"position": 3, "quaternion": 4}
@@ -38,7 +47,7 @@ class RawTrajectory(NamedTuple):
     path: str
     t: np.ndarray  # [T] float64 seconds, as recorded
     position: np.ndarray  # [T, 3] float64 metres, y up
-    quaternion: np.ndarray  # [T, 4] float64, component order as recorded
+    quaternion: np.ndarray  # [T, 4] float64, (x, y, z, w) as recorded
 
 
 class Trajectories(NamedTuple):
@@ -94,6 +103,20 @@ def load_file(path: str, min_frames: int = MIN_FRAMES) -> RawTrajectory:
         raise DataError(f"{path}: field 'time_step' does not increase at frame {bad[0] + 1} "
                         f"({t[bad[0]]!r} then {t[bad[0] + 1]!r})")
     return RawTrajectory(path=path, t=t, position=position, quaternion=quaternion)
+
+
+def rotation_matrices(quaternion) -> np.ndarray:
+    """World-from-body rotation matrices [..., 3, 3] of quaternions [..., 4] in the files' (x, y, z, w) order.
+
+    Normalised first; q and -q give the same matrix. A body-frame vector r is at ``R @ r`` in the (y-up) world.
+    """
+    q = np.asarray(quaternion, np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = np.moveaxis(q, -1, 0)
+    rows = [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
+    return np.stack([np.stack(r, -1) for r in rows], -2)
 
 
 def _file_number(path: str) -> int:

@@ -18,7 +18,8 @@ Pipeline (all pure functions, vmapped over worlds, deterministic by seed):
 
 Frames: MuJoCo world (x, y, z), z up, throws along +-x. Dataset world (X, Y, Z) = (y, z, x), Y up, throws
 along +-Z (a cyclic permutation, a proper rotation). File ``quaternion`` = orientation of the object's
-body frame (``sims.objects``) in the dataset's y-up world, component order **(w, x, y, z)**; file
+body frame (``sims.objects``) in the dataset's y-up world, component order **(x, y, z, w)**, scalar last, as
+in the real files (``jaxnae.data.QUATERNION_ORDER``; MuJoCo's own order is (w, x, y, z)); file
 ``position`` = body frame origin (geometric centre) in metres.
 
 CLI: ``python -m sims.throws --object banana --n 4096 --out DIR --seed 0``.
@@ -38,7 +39,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from jaxnae import atomic, sharding
+from jaxnae import atomic, data, sharding
 from sims import aero, objects
 
 FRAME_HZ = 120.0
@@ -435,7 +436,8 @@ def _rotvec_quat(r):
 
 
 def to_dataset(qpos: np.ndarray) -> tuple:
-    """MuJoCo z-up free-joint qpos (..., 7) (further joints' coordinates ignored) -> dataset y-up (position (..., 3), quaternion (..., 4) wxyz)."""
+    """MuJoCo z-up free-joint qpos (..., 7) (further joints' coordinates ignored) -> dataset y-up (position (..., 3),
+    quaternion (..., 4) in MuJoCo's (w, x, y, z) order; :func:`trajectories` writes it scalar last)."""
     pos = qpos[..., :3] @ _C.T
     quat = _quat_mul(np.broadcast_to(_QC, qpos[..., 3:7].shape), qpos[..., 3:7])
     return pos, quat / np.linalg.norm(quat, axis=-1, keepdims=True)
@@ -468,6 +470,7 @@ def trajectories(batch: Batch, min_frames: int = 12) -> list:
         p = pos[i, keep] + batch.pos_noise[i, keep]
         q = _quat_mul(quat[i, keep], _rotvec_quat(batch.rot_noise[i, keep]))
         q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        q = q[:, [1, 2, 3, 0]]  # the dataset's (x, y, z, w)
         out.append((i, {"frame_num": keep.astype(np.float32),
                         "time_step": (keep / FRAME_HZ).astype(np.float32),
                         "position": p.astype(np.float32), "quaternion": q.astype(np.float32)}))
@@ -521,7 +524,7 @@ def simulate_to_dir(object_name: str, n: int, out: str, seed: int = 0, ranges: R
         bar.close()
     summary = {"object": name, "n": n, "seed": seed, "worlds_simulated": tried, "dropped": dropped,
                "ranges": ranges._asdict(), "physics_dt": PHYSICS_DT, "integrator": "RK4",
-               "seconds": round(time.time() - t0, 2), "quaternion_order": "w,x,y,z", "up_axis": "y",
+               "seconds": round(time.time() - t0, 2), "quaternion_order": data.QUATERNION_ORDER, "up_axis": "y",
                "release_profile": sim.profile._asdict()}
     atomic.write_json(os.path.join(folder, "_sim.json"), summary, default=float)  # numpy scalars in ranges
     return summary

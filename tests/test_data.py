@@ -117,6 +117,28 @@ def test_real_dataset_loads_all_objects():
         np.testing.assert_allclose(np.median(dt), 1 / 120, rtol=1e-3)
 
 
+def test_rotation_matrices_against_scipy_scalar_last():
+    from scipy.spatial.transform import Rotation
+
+    q = np.random.default_rng().normal(size=(50, 4))  # not normalised: the function normalises
+    got = data.rotation_matrices(q)
+    np.testing.assert_allclose(got, Rotation.from_quat(q).as_matrix(), atol=1e-12)  # scipy: (x, y, z, w)
+    np.testing.assert_allclose(data.rotation_matrices(-q), got, atol=1e-12)
+    assert np.abs(data.rotation_matrices(q[:, [3, 0, 1, 2]]) - got).max() > 0.1  # another order, other rotations
+
+
+def test_real_quaternions_are_scalar_last():
+    """The documented order is the one under which the tracked point keeps one body-frame offset."""
+    from benchmarks import quaternion_order
+
+    for name in ("Bamboo", "Gourd"):
+        raws, _ = data.load_object(REAL_DATA, name)
+        rows = {r["order"]: r for r in quaternion_order.object_rows(raws[:20], name)}
+        right, wrong = rows[data.QUATERNION_ORDER], rows["w,x,y,z"]
+        assert right["median_explained"] > 0.8 > 0.4 > wrong["median_explained"]
+        assert right["median_spread_m"] < min(0.004, wrong["median_spread_m"])
+
+
 def test_train_without_data_or_bad_folder_explains(tmp_path):
     out = subprocess.run([sys.executable, "-m", "jaxnae.train", "--data", str(tmp_path / "nowhere"), "--out",
                           str(tmp_path / "run")], capture_output=True, text=True)

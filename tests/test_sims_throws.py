@@ -50,7 +50,7 @@ def test_layout_and_core_loader_round_trip(written):
         assert -11.5 < acc < -8.0
         assert 0.3 < raw.position[0, 1] < 2.0 and raw.position[:, 1].max() > raw.position[0, 1]
         assert len(raw.t) >= data.MIN_FRAMES
-    assert summary["quaternion_order"] == "w,x,y,z"
+    assert summary["quaternion_order"] == "x,y,z,w"
 
 
 def test_seed_determinism(written, tmp_path):
@@ -158,6 +158,33 @@ def test_bad_worlds_are_dropped_never_written():
     pos = good[0][1]["position"]
     np.testing.assert_allclose(pos[:, 1], qpos[0, :, 2], atol=1e-6)  # dataset y = MuJoCo z
     np.testing.assert_allclose(pos[:, 2], qpos[0, :, 0], atol=1e-6)  # dataset z = MuJoCo x
+
+
+def test_written_quaternion_is_scalar_last_and_the_body_rotation_in_the_y_up_world():
+    """File quaternion, read as the real files are ((x, y, z, w), ``data.rotation_matrices``), against MuJoCo C:
+    mju_quat2Mat of the simulated (w, x, y, z) orientation, carried into the y-up world by (X, Y, Z) = (y, z, x)."""
+    import mujoco
+
+    n, f = 1, 30
+    rng = np.random.default_rng()
+    t = np.arange(f) / 120.0
+    qpos = np.zeros((n, f, 7))
+    qpos[0, :, 0] = 6.0 * t
+    qpos[0, :, 2] = 1.0 + 5.0 * t - 4.905 * t**2
+    quat = rng.normal(size=(f, 4))
+    qpos[0, :, 3:7] = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+    batch = throws.Batch(qpos, np.zeros((n, f, 6)), np.full(n, 0.5), np.ones(n, bool), np.zeros((n, f, 3)),
+                         np.zeros((n, f, 3)), np.ones((n, f), bool))
+    (_, fields), = throws.trajectories(batch)[0]
+    got = data.rotation_matrices(fields["quaternion"])
+    to_y_up = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+    for k in range(len(got)):
+        mat = np.zeros(9)
+        mujoco.mju_quat2Mat(mat, qpos[0, k, 3:7])
+        np.testing.assert_allclose(got[k], to_y_up @ mat.reshape(3, 3), atol=1e-5)
+    # read in MuJoCo's order instead, the same numbers are other rotations
+    wrong = data.rotation_matrices(fields["quaternion"][:, [3, 0, 1, 2]])
+    assert np.abs(wrong - got).max() > 0.1
 
 
 def test_dropped_frames_option():
