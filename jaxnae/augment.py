@@ -1,6 +1,7 @@
 """Augmentation by translation and rotation about the vertical (y) axis, as the paper trains.
 
-Applied on the fly inside the jitted training step, to the states and the measured positions together.
+Applied on the fly inside the jitted training step, to the states, the measured positions and (for a model
+that reads it) the measured orientation together.
 Since the states are linear fits of the positions (:mod:`jaxnae.states`), rotating and translating the
 states equals recomputing them from rotated, translated positions: positions are rotated about a vertical
 axis through ``pivot`` and shifted; velocities and accelerations are only rotated. Gravity stays along -y and
@@ -37,6 +38,12 @@ def transform_states(states, rotation, pivot, shift):
 
 def transform_positions(positions, rotation, pivot, shift):
     return (positions - pivot) @ rotation.T + pivot + shift
+
+
+def transform_orientations(orientations, rotation):
+    """Rotate world-from-body orientations [..., 3, 3] with the world: ``rotation`` @ R (the body axes turn
+    with the positions, so a body-fixed point p + R r goes to rotation (p + R r) + shift)."""
+    return jnp.einsum("ij,...jk->...ik", rotation, orientations)
 
 
 def sample(key, config: AugmentConfig):

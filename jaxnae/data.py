@@ -53,14 +53,15 @@ class RawTrajectory(NamedTuple):
 class Trajectories(NamedTuple):
     """A padded batch of throws (a pytree: every field is an array).
 
-    Padded frames repeat the last position and continue the clock at ``FRAME_DT``, so that every
-    array stays finite; ``mask`` tells them apart.
+    Padded frames repeat the last position (and orientation) and continue the clock at ``FRAME_DT``, so that
+    every array stays finite; ``mask`` tells them apart.
     """
 
     t: np.ndarray  # [B, T] seconds since the throw's first frame
     position: np.ndarray  # [B, T, 3] metres, y up
     mask: np.ndarray  # [B, T] float32, 1 for recorded frames
     length: np.ndarray  # [B] int32, number of recorded frames
+    rotation: np.ndarray  # [B, T, 3, 3] float32 world-from-body orientation (y-up world), from the quaternions
 
 
 class Dataset(NamedTuple):
@@ -169,28 +170,33 @@ def pad(raws: Sequence[RawTrajectory], length: int | None = None) -> Trajectorie
     position = np.zeros((b, length, 3))
     mask = np.zeros((b, length), np.float32)
     lengths = np.zeros(b, np.int32)
+    rotation = np.zeros((b, length, 3, 3))
     for i, r in enumerate(raws):
         n = len(r.t)
         t[i, :n] = r.t - r.t[0]
         t[i, n:] = t[i, n - 1] + FRAME_DT * np.arange(1, length - n + 1)
         position[i, :n] = r.position
         position[i, n:] = r.position[-1]
+        rotation[i, :n] = rotation_matrices(r.quaternion)
+        rotation[i, n:] = rotation[i, n - 1]
         mask[i, :n] = 1.0
         lengths[i] = n
-    return Trajectories(t=t.astype(np.float32), position=position.astype(np.float32), mask=mask, length=lengths)
+    return Trajectories(t=t.astype(np.float32), position=position.astype(np.float32), mask=mask, length=lengths,
+                        rotation=rotation.astype(np.float32))
 
 
 def extend_frames(trajectories: Trajectories, frames: int) -> Trajectories:
     """The same batch padded on to ``frames`` frames (>= its own), as :func:`pad` pads: the clock continues at
-    ``FRAME_DT``, the last position repeats, mask 0."""
-    t, position, mask, length = (np.asarray(x) for x in trajectories)
+    ``FRAME_DT``, the last position and orientation repeat, mask 0."""
+    t, position, mask, length, rotation = (np.asarray(x) for x in trajectories)
     extra = frames - t.shape[1]
     if extra < 0:
         raise ValueError(f"cannot extend {t.shape[1]} frames to {frames}")
     return Trajectories(
         t=np.concatenate([t, t[:, -1:] + FRAME_DT * np.arange(1, extra + 1, dtype=t.dtype)], axis=1),
         position=np.concatenate([position, np.repeat(position[:, -1:], extra, axis=1)], axis=1),
-        mask=np.concatenate([mask, np.zeros((len(mask), extra), mask.dtype)], axis=1), length=length)
+        mask=np.concatenate([mask, np.zeros((len(mask), extra), mask.dtype)], axis=1), length=length,
+        rotation=np.concatenate([rotation, np.repeat(rotation[:, -1:], extra, axis=1)], axis=1))
 
 
 def split_indices(n: int, seed: int, val_fraction: float = 0.1) -> tuple:

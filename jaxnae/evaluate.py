@@ -87,15 +87,8 @@ def load_predictor(method: str, object_name: str, checkpoints: str, root: str | 
 def pad_to_multiple(trajectories: data.Trajectories, multiple: int = PAD_MULTIPLE) -> data.Trajectories:
     """The batch padded (as :func:`jaxnae.data.pad` pads) to a multiple of ``multiple`` frames, so that objects
     of similar lengths share one compiled predictor; predictions on the recorded frames are unchanged."""
-    t, position, mask, length = (np.asarray(x) for x in trajectories)
-    extra = -t.shape[1] % multiple
-    if extra == 0:
-        return trajectories
-    steps = t[:, -1:] + data.FRAME_DT * np.arange(1, extra + 1)
-    return data.Trajectories(t=np.concatenate([t, steps], 1).astype(t.dtype),
-                             position=np.concatenate([position, np.repeat(position[:, -1:], extra, 1)], 1),
-                             mask=np.concatenate([mask, np.zeros((len(t), extra), mask.dtype)], 1),
-                             length=length)
+    frames = np.shape(trajectories.t)[1]
+    return data.extend_frames(trajectories, frames + (-frames % multiple))
 
 
 def evaluation_throws(root: str, object_name: str, trained_on: set, split: str = "auto", skip_bad: bool = False,
@@ -213,14 +206,15 @@ def trajectory_prediction(predictor: predictors.Predictor, trajectories, i: int,
     """
     n = int(trajectories.length[i])
     ends = np.arange(k + 1, n)
-    t, position, mask, _ = (np.asarray(x)[i] for x in trajectories)
+    t, position, mask, _, rotation = (np.asarray(x)[i] for x in trajectories)
     frames = np.arange(len(t))
     cut = frames[None, :] <= ends[:, None]
     copies = data.Trajectories(
         t=np.repeat(t[None], len(ends), 0),
         position=np.where(cut[..., None], position[None], position[ends][:, None]).astype(np.float32),
         mask=(cut & (mask[None] > 0)).astype(np.float32),
-        length=ends.astype(np.int32) + 1)
+        length=ends.astype(np.int32) + 1,
+        rotation=np.where(cut[..., None, None], rotation[None], rotation[ends][:, None]).astype(np.float32))
     return predictors.batch_goal_predictions(predictor, copies)[:, k]
 
 

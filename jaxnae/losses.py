@@ -38,6 +38,7 @@ class Throw(NamedTuple):
     dts: jax.Array  # [T] t_{i+1} - t_i (padded with one frame)
     mask: jax.Array  # [T]
     length: jax.Array  # [] int
+    rotation: jax.Array | None = None  # [T, 3, 3] measured orientation, for a model that reads it
 
 
 class LossConfig(NamedTuple):
@@ -79,13 +80,15 @@ def nae_terms(params: nae.NAEParams, config: LossConfig, throw: Throw, key,
     model: where the physics steps start (``measured_start``, ``start_window``), as the predictor will run.
     """
     n = throw.mask.shape[0]
-    forced = predictors.forced_rollout(params, model, throw.inputs, throw.position, throw.dts)
+    forced = predictors.forced_rollout(params, model, throw.inputs, throw.position, throw.dts, throw.rotation)
     next_valid = jnp.concatenate([throw.mask[1:], jnp.zeros(1, throw.mask.dtype)])
     # a causal state from fewer than 3 frames has no velocity or acceleration yet: nothing to learn from
     next_valid = next_valid * (jnp.arange(n) >= FIRST_FIT).astype(next_valid.dtype)
     l1 = _masked_mean(_scaled_sq(config, forced.state - jnp.roll(throw.targets, -1, axis=0)), next_valid)
     std = jax.lax.stop_gradient(params.norm.std)
-    l3 = _masked_mean(jnp.sum(((nae.reconstruct(params, throw.inputs) - throw.inputs) / std) ** 2, -1), throw.mask)
+    features = predictors.orientation_features(throw.rotation) if model.orientation_input else None
+    l3 = _masked_mean(jnp.sum(((nae.reconstruct(params, throw.inputs, features) - throw.inputs) / std) ** 2, -1),
+                      throw.mask)
 
     def free(k):
         run = nae.rollout_from(params, forced, k, throw.dts)

@@ -16,6 +16,11 @@ acceleration. The decoder's position and velocity rows are trained by the recons
 
 States are in SI units (m, m/s, m/s²) with y up; ``Normalizer`` maps them to the network's scale and is
 stored with the parameters (it is data, not trained).
+
+Optionally (``n_features`` > 0; ``ModelConfig.orientation_input``) the encoder also reads features of each
+observed frame beside its state, already of order one (the measured orientation's nine rotation entries).
+They enter only through the encoder: free running feeds the LSTM its own output embedding, so nothing has to
+predict future features.
 """
 
 from __future__ import annotations
@@ -43,7 +48,7 @@ class Normalizer(NamedTuple):
 
 class NAEParams(NamedTuple):
     norm: Normalizer
-    encoder: Dense  # [9] -> [width]
+    encoder: Dense  # [9 + F] -> [width] (F features beside the state, 0 by default)
     lstm: lstm.LSTMParams  # width -> width, num_layers
     decoder: Dense  # [width] -> [9], normalised units
 
@@ -68,16 +73,27 @@ def init_dense(key, n_in: int, n_out: int) -> Dense:
                  jax.random.uniform(k2, (n_out,), minval=-bound, maxval=bound))
 
 
-def init(key, norm: Normalizer, width: int = 128, num_layers: int = 2) -> NAEParams:
+def init(key, norm: Normalizer, width: int = 128, num_layers: int = 2, n_features: int = 0) -> NAEParams:
     k_enc, k_lstm, k_dec = jax.random.split(key, 3)
-    return NAEParams(norm=norm, encoder=init_dense(k_enc, STATE_DIM, width),
+    return NAEParams(norm=norm, encoder=init_dense(k_enc, STATE_DIM + n_features, width),
                      lstm=lstm.init(k_lstm, width, width, num_layers), decoder=init_dense(k_dec, width, STATE_DIM))
 
 
-def encode(params: NAEParams, state):
-    """E(x): [9] SI -> [width]."""
+def n_features(params: NAEParams) -> int:
+    """How many features the encoder reads beside the 9-d state."""
+    return params.encoder.weight.shape[0] - STATE_DIM
+
+
+def encode(params: NAEParams, state, feature=None):
+    """E(x): [9] SI (and [F] features where the encoder reads them) -> [width]."""
     norm = jax.lax.stop_gradient(params.norm)
-    return jnp.tanh(dense(params.encoder, (state - norm.mean) / norm.std))
+    x = (state - norm.mean) / norm.std
+    if (feature is None) != (n_features(params) == 0):
+        raise ValueError(f"this encoder reads {n_features(params)} features beside the state; "
+                         f"got {'none' if feature is None else feature.shape[-1]}")
+    if feature is not None:
+        x = jnp.concatenate([x, feature], axis=-1)
+    return jnp.tanh(dense(params.encoder, x))
 
 
 def decode(params: NAEParams, embedding):
@@ -98,10 +114,11 @@ def _step(params: NAEParams, carry: lstm.LSTMCarry, embedding, state, dt):
     return carry, hidden, next_state
 
 
-def teacher_forced(params: NAEParams, states, dts, positions=None, start_window: int = 0) -> Rollout:
+def teacher_forced(params: NAEParams, states, dts, positions=None, start_window: int = 0, features=None) -> Rollout:
     """One-step predictions from given states.
 
-    states: [T, 9] causal states of frames 0..T-1. dts: [T], dts[i] = t_{i+1} - t_i.
+    states: [T, 9] causal states of frames 0..T-1. dts: [T], dts[i] = t_{i+1} - t_i. features: [T, F] beside
+    the states, for an encoder that reads them (else None).
     Row i of the result predicts frame i + 1 from frames 0..i. The network reads the causal states; the
     physics step from frame i starts from
     - the causal state's fitted p, v (``positions`` None);
@@ -111,11 +128,12 @@ def teacher_forced(params: NAEParams, states, dts, positions=None, start_window:
       each frame being NAE's own one-step estimate for it (made from the frames before it), so the start
       stays causal.
     """
-    def body(carry, state):
-        carry, hidden = lstm.step(params.lstm, carry, encode(params, state))
+    def body(carry, frame):
+        state, feature = frame
+        carry, hidden = lstm.step(params.lstm, carry, encode(params, state, feature))
         return carry, (hidden, carry)
 
-    _, (hidden, carries) = jax.lax.scan(body, lstm.zero_carry(params.lstm), states)
+    _, (hidden, carries) = jax.lax.scan(body, lstm.zero_carry(params.lstm), (states, features))
     acceleration = jax.vmap(lambda h: decode(params, h)[6:9])(hidden)
     if start_window > 0:
         if positions is None:
@@ -172,6 +190,6 @@ def rollout_from(params: NAEParams, forced: Rollout, k, dts, steps: int | None =
     return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first._replace(carry=None, start=None), rest)
 
 
-def reconstruct(params: NAEParams, states):
-    """D(E(x)) for [..., 9] states."""
-    return decode(params, encode(params, states))
+def reconstruct(params: NAEParams, states, features=None):
+    """D(E(x)) for [..., 9] states (with their [..., F] features where the encoder reads them)."""
+    return decode(params, encode(params, states, features))

@@ -133,6 +133,9 @@ def init(params, config: OnlineConfig | predictors.ModelConfig = OnlineConfig(),
     is_df = isinstance(params, nae_df.NAEDFParams)
     if is_df != (config.model.model == "nae_df"):
         raise ValueError(f"params are {type(params).__name__} but the config's model is {config.model.model!r}")
+    if config.model.orientation_input:
+        raise ValueError("this model reads the measured orientation (orientation_input); the online stream "
+                         "takes positions only")
     if workspace is None:
         workspace = intercept.as_workspace(*DEFAULT_WORKSPACE)
     inner = predictors.inner_nae(params)

@@ -2,7 +2,9 @@
 
 A :class:`Predictor` is built from a model and its parameters; what evaluation needs from it is
 ``goal_predictions(t, position, mask, length) -> [B, T, 3]`` for a batch of throws (row k: the position
-predicted for the time of the last frame, having observed frames 0..k; NaN outside k = 9..T-2).
+predicted for the time of the last frame, having observed frames 0..k; NaN outside k = 9..T-2), with the
+measured orientation ``rotation`` [B, T, 3, 3] as a fifth argument for the predictors that read it
+(``reads_orientation``).
 Library users call :func:`nae_trajectory` / :func:`nae_df_trajectory`: observed frames in, the predicted
 future states (and for NAE-DF their covariance) out.
 
@@ -36,14 +38,29 @@ class ModelConfig(NamedTuple):
     filter: nae_df.FilterConfig = nae_df.FilterConfig()
     measured_start: bool = False  # physics steps start from the measured position, not the fitted one
     start_window: int = 0  # > 0: physics steps start from p, v fitted over this many frames with NAE's accelerations
+    orientation_input: bool = False  # the encoder also reads each frame's measured orientation (9 rotation entries)
 
 
-def forced_rollout(params: nae.NAEParams, config: ModelConfig, inputs, position, dts) -> nae.Rollout:
+ORIENTATION_FEATURES = 9  # the rotation matrix's entries
+
+
+def orientation_features(rotation):
+    """Encoder features of world-from-body rotations [..., 3, 3] (y-up world): their nine entries [..., 9]."""
+    return jnp.reshape(rotation, jnp.shape(rotation)[:-2] + (ORIENTATION_FEATURES,))
+
+
+def forced_rollout(params: nae.NAEParams, config: ModelConfig, inputs, position, dts, rotation=None) -> nae.Rollout:
     """NAE teacher forced on a throw's causal states, its physics starting as ``config`` says
-    (``measured_start``, ``start_window``; see :func:`jaxnae.nae.teacher_forced`)."""
+    (``measured_start``, ``start_window``; see :func:`jaxnae.nae.teacher_forced`); ``rotation`` [T, 3, 3], the
+    measured orientation, is read where ``config.orientation_input`` says so (and needed then)."""
     check_model_config(config)
+    features = None
+    if config.orientation_input:
+        if rotation is None:
+            raise ValueError("this model reads the measured orientation (orientation_input): pass rotation [T, 3, 3]")
+        features = orientation_features(rotation)
     given = position if (config.measured_start or config.start_window > 0) else None
-    return nae.teacher_forced(params, inputs, dts, given, config.start_window)
+    return nae.teacher_forced(params, inputs, dts, given, config.start_window, features)
 
 
 def check_model_config(config: ModelConfig) -> None:
@@ -63,13 +80,14 @@ class Predictor(NamedTuple):
     name: str
     goal_predictions: Callable  # -> [B, T, 3]: row k the goal position predicted from frames 0..k
     goal_beliefs: Callable | None = None  # -> (mean [B, T, 3], cov [B, T, 3, 3]) where a covariance exists
+    reads_orientation: bool = False  # both also take rotation [B, T, 3, 3]
 
 
 def init_params(config: ModelConfig, key, norm: nae.Normalizer, **filter_init):
     """Random parameters; ``filter_init``: NAE-DF's initial noise (``q_std``, ``r_std`` of :func:`nae_df.init`)."""
     check_model_config(config)
     k_nae, k_df = jax.random.split(key)
-    params = nae.init(k_nae, norm, config.width, config.layers)
+    params = nae.init(k_nae, norm, config.width, config.layers, ORIENTATION_FEATURES if config.orientation_input else 0)
     return params if config.model == "nae" else nae_df.init(k_df, params, **filter_init)
 
 
@@ -89,21 +107,21 @@ def _goal_row(length, k):
     return jnp.clip(length - 2 - k, 0)
 
 
-def nae_goal_predictions(params: nae.NAEParams, config: ModelConfig, t, position, mask, length):
+def nae_goal_predictions(params: nae.NAEParams, config: ModelConfig, t, position, mask, length, rotation=None):
     """NAE's ĝ_k for every k of one throw: [T, 3]."""
     inputs = states.causal_states(t, position, mask, config.causal_window)
     dts = time_steps(t, length)
-    forced = forced_rollout(params, config, inputs, position, dts)
+    forced = forced_rollout(params, config, inputs, position, dts, rotation)
     ks, valid = split_mask(t.shape[0], length)
     goal = jax.vmap(lambda k: nae.rollout_from(params, forced, k, dts).state[_goal_row(length, k), :3])(ks)
     return jnp.where(valid[:, None], goal, jnp.nan)
 
 
-def nae_df_goal_beliefs(params: nae_df.NAEDFParams, config: ModelConfig, t, position, mask, length):
+def nae_df_goal_beliefs(params: nae_df.NAEDFParams, config: ModelConfig, t, position, mask, length, rotation=None):
     """NAE-DF's belief about the goal frame's state for every k of one throw: Gaussian [T, 9], [T, 9, 9]."""
     inputs = states.causal_states(t, position, mask, config.causal_window)
     dts = time_steps(t, length)
-    forced = forced_rollout(params.nae, config, inputs, position, dts)
+    forced = forced_rollout(params.nae, config, inputs, position, dts, rotation)
     filtered = nae_df.filter_observed(params, config.filter, inputs, position, dts, forced)
     ks, valid = split_mask(t.shape[0], length)
 
@@ -116,8 +134,8 @@ def nae_df_goal_beliefs(params: nae_df.NAEDFParams, config: ModelConfig, t, posi
                            jnp.where(valid[:, None, None], goal.cov, jnp.nan))
 
 
-def nae_df_goal_predictions(params, config, t, position, mask, length):
-    return nae_df_goal_beliefs(params, config, t, position, mask, length).mean[:, :3]
+def nae_df_goal_predictions(params, config, t, position, mask, length, rotation=None):
+    return nae_df_goal_beliefs(params, config, t, position, mask, length, rotation).mean[:, :3]
 
 
 def _last_observed(mask):
@@ -129,38 +147,42 @@ def _future_dts(t, k, dt):
     return jnp.where(jnp.arange(t.shape[0]) < k, time_steps(t), dt)
 
 
-def nae_trajectory(params: nae.NAEParams, config: ModelConfig, t, position, mask, horizon: int, dt: float = FRAME_DT):
+def nae_trajectory(params: nae.NAEParams, config: ModelConfig, t, position, mask, horizon: int, dt: float = FRAME_DT,
+                   rotation=None):
     """Predicted future states after the last observed frame: [horizon, 9] (SI, y up), one every ``dt``.
 
-    t [T] s, position [T, 3] m, mask [T] (observed frames first, then padding).
+    t [T] s, position [T, 3] m, mask [T] (observed frames first, then padding); rotation [T, 3, 3] the measured
+    orientation, for a model that reads it.
     """
     k = _last_observed(mask)
     inputs = states.causal_states(t, position, mask, config.causal_window)
     dts = _future_dts(t, k, dt)
-    forced = forced_rollout(params, config, inputs, position, dts)
+    forced = forced_rollout(params, config, inputs, position, dts, rotation)
     return nae.rollout_from(params, forced, k, dts, horizon).state
 
 
 def nae_df_trajectory(params: nae_df.NAEDFParams, config: ModelConfig, t, position, mask, horizon: int,
-                      dt: float = FRAME_DT) -> kalman.Gaussian:
-    """NAE-DF's future beliefs after the last observed frame: mean [horizon, 9], cov [horizon, 9, 9]."""
+                      dt: float = FRAME_DT, rotation=None) -> kalman.Gaussian:
+    """NAE-DF's future beliefs after the last observed frame: mean [horizon, 9], cov [horizon, 9, 9]
+    (arguments as :func:`nae_trajectory`)."""
     k = _last_observed(mask)
     inputs = states.causal_states(t, position, mask, config.causal_window)
     dts = _future_dts(t, k, dt)
-    forced = forced_rollout(params.nae, config, inputs, position, dts)
+    forced = forced_rollout(params.nae, config, inputs, position, dts, rotation)
     filtered = nae_df.filter_observed(params, config.filter, inputs, position, dts, forced)  # rows > k unused
     return nae_df.predict_from(params, config.filter, filtered, forced, k, dts, horizon)
 
 
 @partial(jax.jit, static_argnames=("config",))
-def _learned_batch(params, config: ModelConfig, t, position, mask, length):
+def _learned_batch(params, config: ModelConfig, t, position, mask, length, rotation=None):
     fn = nae_goal_predictions if config.model == "nae" else nae_df_goal_predictions
-    return jax.vmap(fn, in_axes=(None, None, 0, 0, 0, 0))(params, config, t, position, mask, length)
+    return jax.vmap(fn, in_axes=(None, None, 0, 0, 0, 0, 0))(params, config, t, position, mask, length, rotation)
 
 
 @partial(jax.jit, static_argnames=("config",))
-def _beliefs_batch(params, config: ModelConfig, t, position, mask, length):
-    goal = jax.vmap(nae_df_goal_beliefs, in_axes=(None, None, 0, 0, 0, 0))(params, config, t, position, mask, length)
+def _beliefs_batch(params, config: ModelConfig, t, position, mask, length, rotation=None):
+    goal = jax.vmap(nae_df_goal_beliefs, in_axes=(None, None, 0, 0, 0, 0, 0))(params, config, t, position, mask,
+                                                                             length, rotation)
     return goal.mean[..., :3], goal.cov[..., :3, :3]
 
 
@@ -177,15 +199,16 @@ def newton(window: int) -> Predictor:
 
 def learned(name: str, params, config: ModelConfig) -> Predictor:
     beliefs = partial(_beliefs_batch, params, config) if config.model == "nae_df" else None
-    return Predictor(name, partial(_learned_batch, params, config), beliefs)
+    return Predictor(name, partial(_learned_batch, params, config), beliefs, config.orientation_input)
 
 
 FRAME_BUCKET = 32  # frames: batches are padded to a multiple of this, so objects and splits share a compile
 
 
-def _chunked(fn, trajectories, chunk: int):
-    """Apply a batched ``fn(t, position, mask, length)`` ``chunk`` throws at a time, frames padded to a multiple
-    of ``FRAME_BUCKET`` (a few compiled shapes for any data); outputs [B, T, ...] cut back to the input's."""
+def _chunked(fn, trajectories, chunk: int, orientation: bool = False):
+    """Apply a batched ``fn(t, position, mask, length)`` (``orientation``: and ``rotation``) ``chunk`` throws at a
+    time, frames padded to a multiple of ``FRAME_BUCKET`` (a few compiled shapes for any data); outputs
+    [B, T, ...] cut back to the input's."""
     b, frames = np.shape(trajectories.t)
     padded = -(-frames // FRAME_BUCKET) * FRAME_BUCKET
     outs = []
@@ -195,17 +218,18 @@ def _chunked(fn, trajectories, chunk: int):
         if n < chunk:
             part = [np.concatenate([x, np.repeat(x[-1:], chunk - n, axis=0)]) for x in part]
         part = data.extend_frames(data.Trajectories(*part), padded)
-        outs.append(jax.tree.map(lambda y: np.asarray(y)[:n, :frames], fn(*part)))
+        out = fn(*part) if orientation else fn(part.t, part.position, part.mask, part.length)
+        outs.append(jax.tree.map(lambda y: np.asarray(y)[:n, :frames], out))
     return jax.tree.map(lambda *ys: np.concatenate(ys), *outs)
 
 
 def batch_goal_predictions(predictor: Predictor, trajectories, chunk: int = 16):
     """ĝ for a :class:`jaxnae.data.Trajectories` batch: [B, T, 3] numpy."""
-    return _chunked(predictor.goal_predictions, trajectories, chunk)
+    return _chunked(predictor.goal_predictions, trajectories, chunk, predictor.reads_orientation)
 
 
 def batch_goal_beliefs(predictor: Predictor, trajectories, chunk: int = 16):
     """(mean [B, T, 3], cov [B, T, 3, 3]) of the goal position, for predictors with a covariance."""
     if predictor.goal_beliefs is None:
         raise ValueError(f"predictor {predictor.name} has no covariance")
-    return _chunked(predictor.goal_beliefs, trajectories, chunk)
+    return _chunked(predictor.goal_beliefs, trajectories, chunk, predictor.reads_orientation)

@@ -74,6 +74,7 @@ class Config(NamedTuple):
     init_r_std: float = 1.0  # nae_df.init's 3 suits start_window 0
     causal_window: int = states.CAUSAL_WINDOW
     measured_start: bool = False
+    orientation_input: bool = False
     start_window: int = 8
     learn_q: bool = True
     aligned_acceleration: bool = True
@@ -127,6 +128,8 @@ FIELD_HELP = {
     "init_r_std": "m/s^2, NAE-DF's acceleration noise R_t at the start",
     "causal_window": "frames of the causal quadratic fit of the input states",
     "measured_start": "physics steps start from the measured position, not the fitted one",
+    "orientation_input": "the encoder also reads each observed frame's measured orientation (the rotation matrix of "
+                         "the file's quaternion, x y z w); not the paper's NAE, which reads positions only",
     "start_window": "0: physics steps start from the causal quadratic fit's p, v; W > 0 (at most "
                     "--causal-window): from p, v fitted to the last W frames with NAE's own accelerations",
     "learn_q": "NAE-DF learns Q's diagonal (else it stays at its initial value)",
@@ -160,6 +163,7 @@ class TrainData(NamedTuple):
     dts: jax.Array  # [N, T] s
     mask: jax.Array  # [N, T]
     length: jax.Array  # [N]
+    rotation: jax.Array | None = None  # [N, T, 3, 3] measured orientation, kept only for a model that reads it
 
 
 def check_config(config: Config) -> None:
@@ -192,6 +196,7 @@ def check_config(config: Config) -> None:
 def model_config(config: Config) -> predictors.ModelConfig:
     return predictors.ModelConfig(model=config.model, width=config.width, layers=config.layers,
                                   causal_window=config.causal_window, measured_start=config.measured_start,
+                                  orientation_input=config.orientation_input,
                                   start_window=config.start_window,
                                   filter=nae_df.FilterConfig(position_std=config.position_std, learn_q=config.learn_q,
                                                              aligned_acceleration=config.aligned_acceleration,
@@ -218,12 +223,16 @@ def augment_config(config: Config) -> augment.AugmentConfig:
 _batch_time_steps = jax.jit(jax.vmap(predictors.time_steps))  # [B, T], [B] -> dts [B, T]
 
 
-def prepare(trajectories: data.Trajectories, causal_window: int = states.CAUSAL_WINDOW) -> TrainData:
+def prepare(trajectories: data.Trajectories, causal_window: int = states.CAUSAL_WINDOW,
+            orientation: bool = False) -> TrainData:
+    """States, time steps and masks of the training throws (and their orientations where ``orientation``)."""
     inputs, targets = states.batch_states(trajectories, causal_window)
     t = jnp.asarray(trajectories.t)
     length = jnp.asarray(trajectories.length)
     dts = _batch_time_steps(t, length)
-    return TrainData(inputs, targets, jnp.asarray(trajectories.position), dts, jnp.asarray(trajectories.mask), length)
+    rotation = jnp.asarray(trajectories.rotation) if orientation else None
+    return TrainData(inputs, targets, jnp.asarray(trajectories.position), dts, jnp.asarray(trajectories.mask), length,
+                     rotation)
 
 
 @jax.jit
@@ -329,7 +338,8 @@ def make_train(config: Config, train: TrainData, mesh: jax.sharding.Mesh | None 
             inputs=augment.transform_states(train.inputs[idx], rot, pivot, shift),
             targets=augment.transform_states(train.targets[idx], rot, pivot, shift),
             position=augment.transform_positions(train.position[idx], rot, pivot, shift),
-            dts=train.dts[idx], mask=train.mask[idx], length=train.length[idx])
+            dts=train.dts[idx], mask=train.mask[idx], length=train.length[idx],
+            rotation=None if train.rotation is None else augment.transform_orientations(train.rotation[idx], rot))
         if config.model == "nae":
             terms, _, _ = losses.nae_terms(params, lconf, throw, k_split, mconf)
         else:
@@ -524,7 +534,7 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
     train_ds, val_ds, skipped = load_training_data(config)
     for path, reason in skipped:
         print(f"skipped {reason}", file=sys.stderr)
-    train = prepare(train_ds.trajectories, config.causal_window)
+    train = prepare(train_ds.trajectories, config.causal_window, config.orientation_input)
     n_train = int(train.inputs.shape[0])
     mesh = sharding.make_mesh(devices)
     init, epoch_fn = make_train(config, train, mesh)

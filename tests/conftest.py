@@ -67,6 +67,21 @@ def synthetic_root(tmp_path):
     return str(root)
 
 
+@pytest.fixture
+def tumbling_root(tmp_path):
+    """Like ``synthetic_root``, with each throw tumbling at a random constant rate (quaternions x, y, z, w)."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(1)
+    root = tmp_path / "tumbling"
+    for i in range(12):
+        v0 = (rng.uniform(-0.5, 0.5), rng.uniform(3.5, 4.5), rng.uniform(4.5, 5.5))
+        t, p = parabola(n=int(rng.integers(60, 80)), v0=v0, drag=0.3)
+        spin = Rotation.from_rotvec(np.outer(t - t[0], rng.normal(scale=8.0, size=3))) * Rotation.random(random_state=i)
+        write_throw(str(root / "trimmed_Banana_12" / f"trimmed_Banana_{i}.npz"), t, p, spin.as_quat())
+    return str(root)
+
+
 @pytest.fixture(scope="module")
 def x64():
     """float64 for the tests of one module (module scope keeps it local and works with hypothesis)."""

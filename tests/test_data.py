@@ -95,6 +95,20 @@ def test_padding_keeps_every_frame_and_masks(tmp_path):
     assert np.isfinite(tr.position).all()
 
 
+def test_padding_carries_the_orientation_of_each_frame(tmp_path):
+    rng = np.random.default_rng()
+    raws = []
+    for n in (30, 41):
+        t, p = parabola(n=n)
+        q = rng.normal(size=(n, 4))
+        raws.append(data.RawTrajectory(f"throw_{n}", t, p, q))
+    tr = data.pad(raws)
+    assert tr.rotation.shape == (2, 41, 3, 3) and tr.rotation.dtype == np.float32
+    np.testing.assert_allclose(tr.rotation[0, :30], data.rotation_matrices(raws[0].quaternion), atol=1e-6)
+    np.testing.assert_allclose(tr.rotation[0, 30:], np.broadcast_to(tr.rotation[0, 29], (11, 3, 3)))
+    np.testing.assert_allclose(tr.rotation[1], data.rotation_matrices(raws[1].quaternion), atol=1e-6)
+
+
 def test_split_is_deterministic_disjoint_and_90_10():
     train, val = data.split_indices(200, seed=3)
     train2, val2 = data.split_indices(200, seed=3)

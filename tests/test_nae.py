@@ -95,3 +95,45 @@ def test_teacher_forced_known_acceleration_start(x64):
     assert np.abs(np.asarray(causal.state[3:, :6]) - np.asarray(out.state[3:, :6])).max() > 1e-2
     with pytest.raises(ValueError, match="positions"):
         nae.teacher_forced(params, jnp.asarray(states), jnp.asarray(dts), None, w)
+
+
+def _numpy_encoder_lstm_accelerations(params, states, features):
+    """Decoder accelerations of the teacher-forced run with the encoder written out in float64 numpy,
+    tanh(W [x̂; f] + b) on the normalised state x̂ and the features f; the LSTM cell is ``jaxnae.lstm``'s (tested
+    against numpy in test_lstm)."""
+    from jaxnae import lstm as lstm_lib
+
+    enc_w, enc_b = (np.asarray(x) for x in params.encoder)
+    x = np.concatenate([(states - np.asarray(params.norm.mean)) / np.asarray(params.norm.std), features], 1)
+    emb = np.tanh(x @ enc_w + enc_b)
+    carry = lstm_lib.zero_carry(params.lstm)
+    out = []
+    for e in emb:
+        carry, h = lstm_lib.step(params.lstm, carry, jnp.asarray(e))
+        out.append(np.asarray(nae.decode(params, h))[6:9])
+    return np.stack(out)
+
+
+def test_orientation_features_enter_through_the_encoder_only(x64):
+    rng = np.random.default_rng()
+    norm = nae.Normalizer(jnp.zeros(9), jnp.ones(9))
+    key = jax.random.PRNGKey(int(rng.integers(1 << 30)))
+    params = nae.init(key, norm, 16, 1, n_features=9)
+    assert params.encoder.weight.shape == (18, 16) and nae.n_features(params) == 9
+    states, dts = rng.normal(size=(10, 9)), np.full(10, 1 / 120)
+    features = rng.normal(size=(10, 9))
+    out = nae.teacher_forced(params, jnp.asarray(states), jnp.asarray(dts), features=jnp.asarray(features))
+    np.testing.assert_allclose(np.asarray(out.state)[:, 6:9],
+                               _numpy_encoder_lstm_accelerations(params, states, features), rtol=1e-10, atol=1e-12)
+    other = nae.teacher_forced(params, jnp.asarray(states), jnp.asarray(dts), features=jnp.asarray(-features))
+    assert np.abs(np.asarray(other.state) - np.asarray(out.state)).max() > 1e-4  # the features are read
+    # with their encoder rows zeroed, the model is the plain one made of the same other weights
+    plain = params._replace(encoder=nae.Dense(params.encoder.weight[:9], params.encoder.bias))
+    muted = params._replace(encoder=nae.Dense(params.encoder.weight.at[9:].set(0.0), params.encoder.bias))
+    np.testing.assert_allclose(
+        np.asarray(nae.teacher_forced(muted, jnp.asarray(states), jnp.asarray(dts), features=jnp.asarray(features)).state),
+        np.asarray(nae.teacher_forced(plain, jnp.asarray(states), jnp.asarray(dts)).state), rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="reads 9 features"):
+        nae.teacher_forced(params, jnp.asarray(states), jnp.asarray(dts))
+    with pytest.raises(ValueError, match="reads 0 features"):
+        nae.teacher_forced(plain, jnp.asarray(states), jnp.asarray(dts), features=jnp.asarray(features))

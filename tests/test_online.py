@@ -270,3 +270,12 @@ def test_units_check_and_stdin_cli(capsys):
     assert online.stdin_stream(CHECKPOINT, 120, None or intercept.as_workspace("plane", [0, 1, 0, 0, 1, 0]),
                                inp=io.StringIO(mm), outp=io.StringIO()) == 2
     assert "millimetres" in capsys.readouterr().err
+
+
+def test_a_model_that_reads_the_orientation_is_refused_by_the_position_stream():
+    config = predictors.ModelConfig(model="nae", width=8, layers=1, orientation_input=True)
+    params = predictors.init_params(config, jax.random.PRNGKey(0), nae.Normalizer(jnp.zeros(9), jnp.ones(9)))
+    with pytest.raises(ValueError, match="orientation"):
+        online.init(params, config)
+    online.init(params._replace(encoder=nae.Dense(params.encoder.weight[:9], params.encoder.bias)),
+                config._replace(orientation_input=False))  # the same model without it streams

@@ -49,10 +49,10 @@ def test_chunks_and_frame_buckets_change_no_prediction():
 
     got = predictors.batch_goal_predictions(predictors.Predictor("nae", seen), batch, chunk=2)
     assert shapes == [(2, 96), (2, 96)] and got.shape == (3, 79, 3)
-    want = np.asarray(learned.goal_predictions(*batch))  # the whole batch at once, as loaded
+    want = np.asarray(learned.goal_predictions(*batch[:4]))  # the whole batch at once, as loaded
     for i, n in enumerate(lengths):
         assert np.isnan(got[i, :9]).all() and np.isfinite(got[i, 9:n - 1]).all()
         np.testing.assert_allclose(got[i, :n - 1], want[i, :n - 1], rtol=0, atol=1e-5)
     newton = predictors.newton(5)
     np.testing.assert_allclose(predictors.batch_goal_predictions(newton, batch, chunk=2),
-                               np.asarray(newton.goal_predictions(*batch)), rtol=0, atol=1e-6)
+                               np.asarray(newton.goal_predictions(*batch[:4])), rtol=0, atol=1e-6)

@@ -1,8 +1,9 @@
 import jax
+import jax.numpy as jnp
 import numpy as np
 from conftest import parabola
 
-from jaxnae import augment, states
+from jaxnae import augment, data, states
 
 
 def test_quadratic_is_recovered_exactly():
@@ -115,3 +116,19 @@ def test_known_acceleration_states_fall_back_at_the_start_and_on_padding(x64):
         p, v = states.known_acceleration_fit(t[lo:k + 1], pos[lo:k + 1], np.ones(k + 1 - lo), acc[lo:k + 1])
         np.testing.assert_allclose(out[k], np.concatenate([p, v, acc[k]]), atol=1e-9)
     np.testing.assert_allclose(out[2:17, :3], pos[2:17], atol=1e-9)  # noise-free: exact
+
+
+def test_augmentation_turns_the_orientation_with_the_world():
+    """A body-fixed point p + R r, moved by the augmentation, is the moved p plus the moved R times the same r."""
+    rng = np.random.default_rng()
+    rot_body = data.rotation_matrices(rng.normal(size=(20, 4)))
+    p, r = rng.normal(size=(20, 3)), rng.normal(scale=0.05, size=3)
+    pivot = np.array([0.5, 0.0, 0.2])
+    for seed in range(3):
+        rot, shift = augment.sample(jax.random.PRNGKey(int(rng.integers(1 << 30)) + seed), augment.AugmentConfig())
+        moved = np.asarray(augment.transform_orientations(jnp.asarray(rot_body), rot))
+        np.testing.assert_allclose(np.asarray(augment.transform_positions(p + rot_body @ r, rot, pivot, shift)),
+                                   np.asarray(augment.transform_positions(p, rot, pivot, shift)) + moved @ r, atol=1e-5)
+        np.testing.assert_allclose(moved @ np.swapaxes(moved, -1, -2), np.broadcast_to(np.eye(3), moved.shape), atol=1e-5)
+        wrong = rot_body @ np.asarray(rot)  # turning the body frame instead of the world
+        assert np.abs(wrong - moved).max() > 1e-2

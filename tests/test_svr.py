@@ -66,8 +66,8 @@ def test_fit_recovers_quadratic_drag_and_predicts_the_goal(tmp_path):
 
     true_model = partial(with_accel, lambda u: jnp.asarray(G, u.dtype) - DRAG * jnp.linalg.norm(u) * u)
     gravity = partial(with_accel, lambda u: jnp.asarray(G, u.dtype))
-    oracle = np.asarray(jax.jit(jax.vmap(true_model))(*fresh))
-    newton = np.asarray(jax.jit(jax.vmap(gravity))(*fresh))
+    oracle = np.asarray(jax.jit(jax.vmap(true_model))(*fresh[:4]))
+    newton = np.asarray(jax.jit(jax.vmap(gravity))(*fresh[:4]))
     for i in range(len(fresh.length)):
         n = int(fresh.length[i])
         ks = metrics.split_range(n)

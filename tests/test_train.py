@@ -42,6 +42,29 @@ def test_short_training_lowers_the_loss(synthetic_root, tmp_path, model):
         assert "L4" in rows[0]
 
 
+def test_orientation_input_trains_saves_and_predicts(tumbling_root, tmp_path):
+    from jaxnae import evaluate, predictors
+
+    config = train.Config(data=tumbling_root, object="Banana", model="nae", out=str(tmp_path / "o"), epochs=30,
+                          width=16, layers=1, splits=1, batch_size=4, eval_every=1000, lr=3e-3, warmup_epochs=1,
+                          orientation_input=True)
+    last = train.run(config, progress=False)
+    rows = [json.loads(line) for line in open(tmp_path / "o" / "metrics.jsonl")]
+    assert np.mean([r["loss"] for r in rows[-3:]]) < 0.8 * rows[0]["loss"]
+    assert last["val_leading_time_s"] >= 0
+    params, mconf, _ = train.load_params(str(tmp_path / "o" / "best.npz"))
+    assert mconf.orientation_input and params.encoder.weight.shape[0] == 9 + predictors.ORIENTATION_FEATURES
+    val, _ = evaluate.evaluation_throws(tumbling_root, "Banana", set(), split="val")
+    predictor = predictors.learned("nae", params, mconf)
+    goal = predictors.batch_goal_predictions(predictor, val.trajectories)
+    n = int(val.trajectories.length[0])
+    assert np.isfinite(goal[0, 9:n - 1]).all()
+    # the prediction reads the measured orientation: turned by 90 degrees about x, it changes
+    turned = val.trajectories._replace(rotation=np.einsum("ij,btjk->btik", np.array(
+        [[1.0, 0, 0], [0, 0, -1], [0, 1, 0]], np.float32), val.trajectories.rotation))
+    assert np.nanmax(np.abs(predictors.batch_goal_predictions(predictor, turned) - goal)) > 1e-4
+
+
 def test_killed_run_resumes_to_the_same_parameters(synthetic_root, tmp_path):
     # NAE: resuming is the same code for both models, and NAE-DF's compile would triple the test's time
     epochs = ["--epochs", "120", "--model", "nae"]
