@@ -471,9 +471,20 @@ def _load_train_state(path: str, init_state: TrainState) -> tuple:
 
 def _warm_start(params, path: str):
     """Copy the NAE weights of the checkpoint at ``path`` into ``params`` (its normaliser too); from an NAE-DF
-    checkpoint into NAE-DF, every weight (the filter's noise head and Q too)."""
+    checkpoint into NAE-DF, every weight (the filter's noise head and Q too).
+
+    Into a model that reads more features than the source (``--orientation-input`` from a plain NAE), the
+    encoder's new rows start at zero, so the model starts as the source predicts (a plain NAE's predictions)."""
     source, _, _ = load_params(path)
     src_nae = predictors.inner_nae(source)
+    want, have = nae.n_features(predictors.inner_nae(params)), nae.n_features(src_nae)
+    if want < have:
+        raise ValueError(f"{path}: its encoder reads {have} features beside the state, this model {want}")
+    if want > have:
+        weight = src_nae.encoder.weight
+        src_nae = src_nae._replace(encoder=nae.Dense(
+            jnp.concatenate([weight, jnp.zeros((want - have, weight.shape[1]), weight.dtype)]), src_nae.encoder.bias))
+        source = source._replace(nae=src_nae) if isinstance(source, nae_df.NAEDFParams) else src_nae
     if isinstance(params, nae_df.NAEDFParams) and isinstance(source, nae_df.NAEDFParams):
         return source
     if isinstance(params, nae_df.NAEDFParams):

@@ -65,6 +65,27 @@ def test_orientation_input_trains_saves_and_predicts(tumbling_root, tmp_path):
     assert np.nanmax(np.abs(predictors.batch_goal_predictions(predictor, turned) - goal)) > 1e-4
 
 
+def test_orientation_fine_tune_from_a_plain_nae_starts_as_that_nae(tumbling_root, tmp_path):
+    from jaxnae import evaluate, predictors
+
+    base = dict(data=tumbling_root, object="Banana", model="nae", width=16, layers=1, splits=1, batch_size=4,
+                eval_every=1000, lr=3e-3, warmup_epochs=0)
+    train.run(train.Config(**base, out=str(tmp_path / "plain"), epochs=2), progress=False)
+    start = train.Config(**base, out=str(tmp_path / "orient"), epochs=0, orientation_input=True,
+                         init_from=str(tmp_path / "plain" / "best.npz"))
+    train.run(start, progress=False)
+    val, _ = evaluate.evaluation_throws(tumbling_root, "Banana", set(), split="val")
+    preds = {}
+    for name in ("plain", "orient"):
+        params, mconf, _ = train.load_params(str(tmp_path / name / "best.npz"))
+        assert mconf.orientation_input == (name == "orient")
+        preds[name] = predictors.batch_goal_predictions(predictors.learned("nae", params, mconf), val.trajectories)
+    np.testing.assert_allclose(preds["orient"], preds["plain"], rtol=0, atol=1e-6)  # zero rows for the new input
+    back = train.Config(**base, out=str(tmp_path / "back"), epochs=0, init_from=str(tmp_path / "orient" / "best.npz"))
+    with pytest.raises(ValueError, match="reads 9 features"):
+        train.run(back, progress=False)
+
+
 def test_killed_run_resumes_to_the_same_parameters(synthetic_root, tmp_path):
     # NAE: resuming is the same code for both models, and NAE-DF's compile would triple the test's time
     epochs = ["--epochs", "120", "--model", "nae"]
