@@ -46,6 +46,7 @@ class Config(NamedTuple):
     batch_size: int = 32
     lr: float = 1e-3
     filter_lr_scale: float = 100.0
+    feature_lr_scale: float = 1.0
     end_lr_ratio: float = 0.05
     warmup_epochs: int = 5
     weight_decay: float = 1e-4
@@ -99,6 +100,8 @@ FIELD_HELP = {
     "batch_size": "throws per minibatch",
     "lr": "peak learning rate (AdamW), after the warm-up",
     "filter_lr_scale": "NAE-DF: the noise head's and Q's learning rate is lr times this",
+    "feature_lr_scale": "--orientation-input: the encoder's weights of the orientation features learn at lr times "
+                        "this (their zero start from a plain --init-from NAE moves about lr a step otherwise)",
     "end_lr_ratio": "the cosine schedule ends at lr times this",
     "warmup_epochs": "epochs of linear warm-up from 0 to lr",
     "weight_decay": "AdamW's decoupled weight decay",
@@ -171,7 +174,7 @@ def check_config(config: Config) -> None:
     predictors.check_model_config(model_config(config))
     at_least = {"batch_size": 1, "width": 1, "layers": 1, "splits": 1, "eval_every": 1, "warmup_epochs": 0,
                 "sim_throws": 1}
-    positive = ("lr", "filter_lr_scale", "clip_norm", "scale_position", "scale_velocity", "scale_acceleration",
+    positive = ("lr", "filter_lr_scale", "feature_lr_scale", "clip_norm", "scale_position", "scale_velocity", "scale_acceleration",
                 "position_std", "init_q_std_position", "init_q_std_velocity", "init_q_std_acceleration",
                 "init_r_std")
     non_negative = ("end_lr_ratio", "weight_decay", "ema_epochs", "horizon_s", "w_teacher", "w_free", "w_recon",
@@ -281,17 +284,19 @@ def steps_per_epoch(config: Config, n: int) -> int:
 
 def make_optimizer(config: Config, n_train: int) -> optim.GradientTransformation:
     """Global-norm clipping, AdamW on the warm-up + cosine schedule; for NAE-DF the filter's noise parameters
-    take ``filter_lr_scale`` times the step. Adam moves a parameter by about the learning rate per step, so at a
-    fine-tuning rate of 1e-4 a few hundred steps move log Q and the noise head's bias (log-scale quantities of
-    order 1) by a few hundredths: without the factor the "learned" noise stays at its initial value (it did in
-    every NAE-DF file shipped before 2026-12-16, session 7)."""
+    take ``filter_lr_scale`` times the step, and the encoder's orientation rows ``feature_lr_scale`` times. Adam
+    moves a parameter by about the learning rate per step, so at a fine-tuning rate of 1e-4 a few hundred steps
+    move log Q and the noise head's bias (log-scale quantities of order 1) by a few hundredths: without the
+    factor the "learned" noise stays at its initial value (it did in every NAE-DF file shipped before
+    2026-12-16, session 7); the orientation rows, started at zero, likewise."""
     steps = steps_per_epoch(config, n_train)
     warmup = config.warmup_epochs * steps
     schedule = optim.warmup_cosine_schedule(config.lr, warmup, max(1, config.epochs * steps - warmup),
                                             end_value=config.lr * config.end_lr_ratio)
     parts = [optim.clip_by_global_norm(config.clip_norm), optim.adamw(schedule, weight_decay=config.weight_decay)]
-    if config.model == "nae_df" and config.filter_lr_scale != 1.0:
-        parts.append(optim.scale_by_tree(partial(_filter_factors, config.filter_lr_scale)))
+    if (config.model == "nae_df" and config.filter_lr_scale != 1.0) or (
+            config.orientation_input and config.feature_lr_scale != 1.0):
+        parts.append(optim.scale_by_tree(partial(_lr_factors, config)))
     if config.ema_epochs > 0:
         parts.append(optim.track_average(1.0 - 1.0 / max(1.0, config.ema_epochs * steps)))
     return optim.chain(*parts)
@@ -306,11 +311,20 @@ def evaluated_params(config: Config, state: TrainState):
     return _join_norm(optim.average_of(state.opt_state), _split_norm(state.params)[1])
 
 
-def _filter_factors(scale: float, tree):
-    """Per-leaf learning-rate factors of NAE-DF's trainable parameters: ``scale`` for the filter's noise (head
-    and Q), 1 for the NAE."""
-    return tree._replace(nae=jax.tree.map(lambda _: 1.0, tree.nae),
-                         noise_head=jax.tree.map(lambda _: scale, tree.noise_head), log_q=scale)
+def _lr_factors(config: Config, tree):
+    """Learning-rate factors of the trainable parameters, one per leaf (broadcast against it): NAE-DF's noise
+    head and Q ``filter_lr_scale``; the encoder's rows of the orientation features ``feature_lr_scale`` (a
+    [9 + F, 1] column); 1 elsewhere."""
+    inner = predictors.inner_nae(tree)
+    factors = jax.tree.map(lambda _: 1.0, inner)
+    n_rows = inner.encoder.weight.shape[0]
+    if n_rows > nae.STATE_DIM:
+        rows = jnp.where(jnp.arange(n_rows) >= nae.STATE_DIM, config.feature_lr_scale, 1.0)[:, None]
+        factors = factors._replace(encoder=factors.encoder._replace(weight=rows))
+    if not isinstance(tree, nae_df.NAEDFParams):
+        return factors
+    scale = config.filter_lr_scale
+    return tree._replace(nae=factors, noise_head=jax.tree.map(lambda _: scale, tree.noise_head), log_q=scale)
 
 
 def make_train(config: Config, train: TrainData, mesh: jax.sharding.Mesh | None = None):
@@ -419,7 +433,8 @@ def _model_config_dict(mconf: predictors.ModelConfig) -> dict:
 # Config fields a resumed run may change: where things are, how often it validates, how far it goes.
 RESUMABLE_CHANGES = ("data", "out", "epochs", "eval_every", "skip_bad")
 # What a run whose config.json predates a field ran with.
-LEGACY_VALUES = {"filter_lr_scale": 1.0, "ema_epochs": 0.0, "aligned_acceleration": False, "nae_start": False}
+LEGACY_VALUES = {"filter_lr_scale": 1.0, "ema_epochs": 0.0, "aligned_acceleration": False, "nae_start": False,
+                 "orientation_input": False, "feature_lr_scale": 1.0}
 
 
 def resume_differences(saved: dict, config: Config) -> list:

@@ -301,6 +301,27 @@ def test_filter_noise_takes_its_own_learning_rate(scale):
     np.testing.assert_allclose(updates.nae.encoder.weight, -1e-4, rtol=1e-4)
 
 
+@pytest.mark.parametrize("model", ["nae", "nae_df"])
+def test_orientation_rows_take_their_own_learning_rate(model):
+    """The first AdamW step (unit gradients) moves the encoder's orientation rows by lr × feature_lr_scale and
+    its state rows, and the rest of the NAE, by lr; NAE-DF's noise keeps its own factor."""
+    from jaxnae import nae, predictors
+
+    config = train.Config(model=model, width=8, layers=1, lr=1e-4, warmup_epochs=0, weight_decay=0.0,
+                          clip_norm=1e9, orientation_input=True, feature_lr_scale=30.0, filter_lr_scale=100.0)
+    params = predictors.init_params(train.model_config(config), jax.random.PRNGKey(0),
+                                    nae.Normalizer(jax.numpy.zeros(9), jax.numpy.ones(9)))
+    trainable, _ = train._split_norm(params)
+    opt = train.make_optimizer(config, n_train=64)
+    updates, _ = opt.update(jax.tree.map(jax.numpy.ones_like, trainable), opt.init(trainable), trainable)
+    inner = predictors.inner_nae(updates)
+    np.testing.assert_allclose(inner.encoder.weight[9:], -1e-4 * 30.0, rtol=1e-4)
+    np.testing.assert_allclose(inner.encoder.weight[:9], -1e-4, rtol=1e-4)
+    np.testing.assert_allclose(inner.decoder.weight, -1e-4, rtol=1e-4)
+    if model == "nae_df":
+        np.testing.assert_allclose(updates.log_q, -1e-4 * 100.0, rtol=1e-4)
+
+
 def test_fine_tune_logs_its_start_and_keeps_the_parameter_average(synthetic_root, tmp_path, monkeypatch):
     """A run with --init-from validates the warm-started parameters as epoch 0; with --ema-epochs the
     parameters validated and written to best.npz are the moving average of the iterates (one step per epoch
