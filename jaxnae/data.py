@@ -32,6 +32,8 @@ FRAME_DT = 1.0 / 120.0  # seconds between mocap frames
 MIN_FRAMES = 12  # the evaluation observes at least 10 frames and predicts at least one more
 GRAVITY = np.array([0.0, -9.81, 0.0])  # m/s², y up
 QUATERNION_ORDER = "x,y,z,w"  # the files' quaternion components, scalar last (see the module docstring)
+MAX_ROTATION_STEP = 1.0  # rad between frames (120 rad/s, six times the fastest real tumbling): more is a mocap flip
+MAX_ORIENTATION_HOLD = 8  # frames a flip is held over before the new orientation is taken as real
 
 _REQUIRED = {"time_step": 1, "position": 2, "quaternion": 2}
 _WIDTH = {"position": 3, "quaternion": 4}
@@ -61,7 +63,7 @@ class Trajectories(NamedTuple):
     position: np.ndarray  # [B, T, 3] metres, y up
     mask: np.ndarray  # [B, T] float32, 1 for recorded frames
     length: np.ndarray  # [B] int32, number of recorded frames
-    rotation: np.ndarray  # [B, T, 3, 3] float32 world-from-body orientation (y-up world), from the quaternions
+    rotation: np.ndarray  # [B, T, 3, 3] float32 world-from-body orientation (y-up world), flips held (hold_orientation_flips)
 
 
 class Dataset(NamedTuple):
@@ -118,6 +120,25 @@ def rotation_matrices(quaternion) -> np.ndarray:
             [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
     return np.stack([np.stack(r, -1) for r in rows], -2)
+
+
+def hold_orientation_flips(rotation, max_step: float = MAX_ROTATION_STEP, max_hold: int = MAX_ORIENTATION_HOLD):
+    """[T, 3, 3] rotations with mocap flips held over, causally: a frame that turns more than ``max_step`` rad from
+    the last accepted one keeps that one instead, unless ``max_hold`` frames in a row did (then it is taken).
+
+    The Green's marker set flips its fitted orientation by half a turn for 1-7 frames (524 jumps in 80 of 127
+    development throws; at most 11 frames in any other object's): a real object does not turn by more than
+    about 0.2 rad in one 8 ms frame. Returns (rotations, number of frames held)."""
+    out = np.array(rotation, np.float64, copy=True)
+    held = run = 0
+    for k in range(1, len(out)):
+        cos = (np.trace(out[k - 1].T @ out[k]) - 1.0) / 2.0  # out[k - 1] is the last accepted
+        if np.arccos(np.clip(cos, -1.0, 1.0)) > max_step and run < max_hold:
+            out[k] = out[k - 1]
+            held, run = held + 1, run + 1
+        else:
+            run = 0
+    return out, held
 
 
 def _file_number(path: str) -> int:
@@ -177,7 +198,7 @@ def pad(raws: Sequence[RawTrajectory], length: int | None = None) -> Trajectorie
         t[i, n:] = t[i, n - 1] + FRAME_DT * np.arange(1, length - n + 1)
         position[i, :n] = r.position
         position[i, n:] = r.position[-1]
-        rotation[i, :n] = rotation_matrices(r.quaternion)
+        rotation[i, :n] = hold_orientation_flips(rotation_matrices(r.quaternion))[0]
         rotation[i, n:] = rotation[i, n - 1]
         mask[i, :n] = 1.0
         lengths[i] = n

@@ -96,17 +96,51 @@ def test_padding_keeps_every_frame_and_masks(tmp_path):
 
 
 def test_padding_carries_the_orientation_of_each_frame(tmp_path):
+    from scipy.spatial.transform import Rotation
+
     rng = np.random.default_rng()
     raws = []
     for n in (30, 41):
         t, p = parabola(n=n)
-        q = rng.normal(size=(n, 4))
+        q = (Rotation.from_rotvec(np.outer(t - t[0], rng.normal(scale=10.0, size=3))) * Rotation.random()).as_quat()
         raws.append(data.RawTrajectory(f"throw_{n}", t, p, q))
     tr = data.pad(raws)
     assert tr.rotation.shape == (2, 41, 3, 3) and tr.rotation.dtype == np.float32
     np.testing.assert_allclose(tr.rotation[0, :30], data.rotation_matrices(raws[0].quaternion), atol=1e-6)
     np.testing.assert_allclose(tr.rotation[0, 30:], np.broadcast_to(tr.rotation[0, 29], (11, 3, 3)))
     np.testing.assert_allclose(tr.rotation[1], data.rotation_matrices(raws[1].quaternion), atol=1e-6)
+
+
+def test_orientation_flips_are_held_over_causally():
+    """Half-turn flips of 1-3 frames (as the Green's mocap makes) are replaced by the last good orientation; a
+    real turn is kept; a lasting jump is taken after MAX_ORIENTATION_HOLD frames."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng()
+    n = 60
+    t = np.arange(n) / 120.0
+    clean = (Rotation.from_rotvec(np.outer(t, rng.normal(scale=12.0, size=3))) * Rotation.random()).as_matrix()
+    flip = Rotation.from_rotvec(np.pi * np.array([0.0, 0.0, 1.0])).as_matrix()
+    measured = clean.copy()
+    flipped = [10, 25, 26, 40, 41, 42]
+    measured[flipped] = measured[flipped] @ flip
+    got, held = data.hold_orientation_flips(measured)
+    assert held == len(flipped)
+    good = np.setdiff1d(np.arange(n), flipped)
+    np.testing.assert_array_equal(got[good], measured[good])
+    for k in flipped:
+        last = max(j for j in good if j < k)
+        np.testing.assert_array_equal(got[k], measured[last])
+    lasting = clean.copy()
+    lasting[30:] = lasting[30:] @ flip
+    got, held = data.hold_orientation_flips(lasting)
+    assert held == data.MAX_ORIENTATION_HOLD
+    np.testing.assert_array_equal(got[30 + data.MAX_ORIENTATION_HOLD:], lasting[30 + data.MAX_ORIENTATION_HOLD:])
+    # the real data: the Green flips, Bamboo never does
+    for name, some in (("Green", True), ("Bamboo", False)):
+        raws, _ = data.load_object(REAL_DATA, name)
+        counts = [data.hold_orientation_flips(data.rotation_matrices(r.quaternion))[1] for r in raws[:30]]
+        assert (sum(counts) > 20) == some, (name, sum(counts))
 
 
 def test_split_is_deterministic_disjoint_and_90_10():
