@@ -55,31 +55,33 @@ def parabola(n=100, v0=(0.3, 4.0, 5.0), p0=(0.0, 1.0, -2.0), dt=1 / 120, t0=10.0
     return t, p
 
 
-@pytest.fixture
-def synthetic_root(tmp_path):
-    """A small dataset of 12 drag-affected throws of an object 'Banana' in the released layout."""
-    rng = np.random.default_rng(0)
-    root = tmp_path / "origin"
+def _drag_throws(root, seed: int, tumbling: bool = False) -> str:
+    """12 drag-affected throws of an object 'Banana' in the released layout under ``root``; with ``tumbling``,
+    each turning at a random constant rate (quaternions x, y, z, w), else with a constant orientation."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
     for i in range(12):
         v0 = (rng.uniform(-0.5, 0.5), rng.uniform(3.5, 4.5), rng.uniform(4.5, 5.5))
         t, p = parabola(n=int(rng.integers(60, 80)), v0=v0, drag=0.3)
-        write_throw(str(root / "trimmed_Banana_12" / f"trimmed_Banana_{i}.npz"), t, p)
+        quaternion = None
+        if tumbling:
+            spin = Rotation.from_rotvec(np.outer(t - t[0], rng.normal(scale=8.0, size=3)))
+            quaternion = (spin * Rotation.random(random_state=i)).as_quat()
+        write_throw(str(root / "trimmed_Banana_12" / f"trimmed_Banana_{i}.npz"), t, p, quaternion)
     return str(root)
+
+
+@pytest.fixture
+def synthetic_root(tmp_path):
+    """A small dataset of 12 drag-affected throws of an object 'Banana' in the released layout."""
+    return _drag_throws(tmp_path / "origin", seed=0)
 
 
 @pytest.fixture
 def tumbling_root(tmp_path):
-    """Like ``synthetic_root``, with each throw tumbling at a random constant rate (quaternions x, y, z, w)."""
-    from scipy.spatial.transform import Rotation
-
-    rng = np.random.default_rng(1)
-    root = tmp_path / "tumbling"
-    for i in range(12):
-        v0 = (rng.uniform(-0.5, 0.5), rng.uniform(3.5, 4.5), rng.uniform(4.5, 5.5))
-        t, p = parabola(n=int(rng.integers(60, 80)), v0=v0, drag=0.3)
-        spin = Rotation.from_rotvec(np.outer(t - t[0], rng.normal(scale=8.0, size=3))) * Rotation.random(random_state=i)
-        write_throw(str(root / "trimmed_Banana_12" / f"trimmed_Banana_{i}.npz"), t, p, spin.as_quat())
-    return str(root)
+    """Like ``synthetic_root``, each throw tumbling."""
+    return _drag_throws(tmp_path / "tumbling", seed=1, tumbling=True)
 
 
 @pytest.fixture(scope="module")
