@@ -138,7 +138,7 @@ def run(settings: dict, counts: list, log=print, save=lambda rows: None) -> list
         config = train.Config(model=settings["model"], width=settings["width"], layers=settings["layers"],
                               splits=settings["splits"], batch_size=batch, epochs=100)
         repeat = np.arange(settings["steps"] * batch) % n  # `steps` minibatches per epoch, throws reused if few
-        used = train.TrainData(*(x[repeat] for x in prepared))
+        used = jax.tree.map(lambda x: x[repeat], prepared)
         row["train_samples_per_s"] = time_training(config, used, sharding.make_mesh(d), settings["reps"])
         log(f"{d} device(s): {row['train_samples_per_s']:.1f} training samples/s")
         save(rows)
