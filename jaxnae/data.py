@@ -130,6 +130,9 @@ def hold_orientation_flips(rotation, max_step: float = MAX_ROTATION_STEP, max_ho
     development throws; at most 11 frames in any other object's): a real object does not turn by more than
     about 0.2 rad in one 8 ms frame. Returns (rotations, number of frames held)."""
     out = np.array(rotation, np.float64, copy=True)
+    step_cos = (np.sum(out[:-1] * out[1:], axis=(-2, -1)) - 1.0) / 2.0  # trace(R_{k-1}^T R_k) = 1 + 2 cos(angle)
+    if np.all(step_cos >= np.cos(max_step)):
+        return out, 0  # no step too large: nothing to hold (the case of almost every throw)
     held = run = 0
     for k in range(1, len(out)):
         cos = (np.trace(out[k - 1].T @ out[k]) - 1.0) / 2.0  # out[k - 1] is the last accepted
