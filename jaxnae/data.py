@@ -122,6 +122,11 @@ def rotation_matrices(quaternion) -> np.ndarray:
     return np.stack([np.stack(r, -1) for r in rows], -2)
 
 
+def _turn_cos(a, b):
+    """Cosine of the angle turned from rotations a to b [..., 3, 3]: trace(aᵀ b) = 1 + 2 cos(angle)."""
+    return (np.sum(a * b, axis=(-2, -1)) - 1.0) / 2.0
+
+
 def hold_orientation_flips(rotation, max_step: float = MAX_ROTATION_STEP, max_hold: int = MAX_ORIENTATION_HOLD):
     """[T, 3, 3] rotations with mocap flips held over, causally: a frame that turns more than ``max_step`` rad from
     the last accepted one keeps that one instead, unless ``max_hold`` frames in a row did (then it is taken).
@@ -130,13 +135,12 @@ def hold_orientation_flips(rotation, max_step: float = MAX_ROTATION_STEP, max_ho
     development throws; at most 11 frames in any other object's): a real object does not turn by more than
     about 0.2 rad in one 8 ms frame. Returns (rotations, number of frames held)."""
     out = np.array(rotation, np.float64, copy=True)
-    step_cos = (np.sum(out[:-1] * out[1:], axis=(-2, -1)) - 1.0) / 2.0  # trace(R_{k-1}^T R_k) = 1 + 2 cos(angle)
-    if np.all(step_cos >= np.cos(max_step)):
+    min_cos = np.cos(max_step)
+    if np.all(_turn_cos(out[:-1], out[1:]) >= min_cos):
         return out, 0  # no step too large: nothing to hold (the case of almost every throw)
     held = run = 0
     for k in range(1, len(out)):
-        cos = (np.trace(out[k - 1].T @ out[k]) - 1.0) / 2.0  # out[k - 1] is the last accepted
-        if np.arccos(np.clip(cos, -1.0, 1.0)) > max_step and run < max_hold:
+        if _turn_cos(out[k - 1], out[k]) < min_cos and run < max_hold:  # out[k - 1] is the last accepted
             out[k] = out[k - 1]
             held, run = held + 1, run + 1
         else:
@@ -194,7 +198,7 @@ def pad(raws: Sequence[RawTrajectory], length: int | None = None) -> Trajectorie
     position = np.zeros((b, length, 3))
     mask = np.zeros((b, length), np.float32)
     lengths = np.zeros(b, np.int32)
-    rotation = np.zeros((b, length, 3, 3))
+    rotation = np.zeros((b, length, 3, 3), np.float32)
     for i, r in enumerate(raws):
         n = len(r.t)
         t[i, :n] = r.t - r.t[0]
@@ -206,7 +210,7 @@ def pad(raws: Sequence[RawTrajectory], length: int | None = None) -> Trajectorie
         mask[i, :n] = 1.0
         lengths[i] = n
     return Trajectories(t=t.astype(np.float32), position=position.astype(np.float32), mask=mask, length=lengths,
-                        rotation=rotation.astype(np.float32))
+                        rotation=rotation)
 
 
 def extend_frames(trajectories: Trajectories, frames: int) -> Trajectories:

@@ -86,7 +86,7 @@ def nae_terms(params: nae.NAEParams, config: LossConfig, throw: Throw, key,
     next_valid = next_valid * (jnp.arange(n) >= FIRST_FIT).astype(next_valid.dtype)
     l1 = _masked_mean(_scaled_sq(config, forced.state - jnp.roll(throw.targets, -1, axis=0)), next_valid)
     std = jax.lax.stop_gradient(params.norm.std)
-    features = predictors.orientation_features(throw.rotation) if model.orientation_input else None
+    features = predictors.encoder_features(model, throw.rotation)
     l3 = _masked_mean(jnp.sum(((nae.reconstruct(params, throw.inputs, features) - throw.inputs) / std) ** 2, -1),
                       throw.mask)
 

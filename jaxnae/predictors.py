@@ -54,13 +54,18 @@ def forced_rollout(params: nae.NAEParams, config: ModelConfig, inputs, position,
     (``measured_start``, ``start_window``; see :func:`jaxnae.nae.teacher_forced`); ``rotation`` [T, 3, 3], the
     measured orientation, is read where ``config.orientation_input`` says so (and needed then)."""
     check_model_config(config)
-    features = None
-    if config.orientation_input:
-        if rotation is None:
-            raise ValueError("this model reads the measured orientation (orientation_input): pass rotation [T, 3, 3]")
-        features = orientation_features(rotation)
     given = position if (config.measured_start or config.start_window > 0) else None
-    return nae.teacher_forced(params, inputs, dts, given, config.start_window, features)
+    return nae.teacher_forced(params, inputs, dts, given, config.start_window, encoder_features(config, rotation))
+
+
+def encoder_features(config: ModelConfig, rotation):
+    """What the encoder reads beside the states: the orientation features [T, 9] where ``config`` says so (then
+    ``rotation`` [T, 3, 3] is needed), else None."""
+    if not config.orientation_input:
+        return None
+    if rotation is None:
+        raise ValueError("this model reads the measured orientation (orientation_input): pass rotation [T, 3, 3]")
+    return orientation_features(rotation)
 
 
 def check_model_config(config: ModelConfig) -> None:
