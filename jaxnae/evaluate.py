@@ -3,7 +3,9 @@
 Every method goes through the same protocol (:mod:`jaxnae.metrics`): at each frame k = 9..T-2 it has seen
 frames 0..k and predicts the position at the time of the last frame. Methods (``--methods``): ``newton``
 (last two frames, the paper's), ``newton_ls`` (least squares over 5 frames), ``svr`` (:mod:`jaxnae.svr`, Kim et
-al.), ``ekf`` (:mod:`jaxnae.ekf`, gravity + quadratic drag), ``nae``, ``nae_df`` (the shipped checkpoints). The
+al.), ``ekf`` (:mod:`jaxnae.ekf`, gravity + quadratic drag), ``nae``, ``nae_df`` (the shipped checkpoints) and ``nae_orientation`` (NAE whose encoder
+also reads each observed frame's orientation, ``--orientation-input``; it cannot stream or catch, so it is a
+method of its own, not a replacement of ``nae``). The
 fitted and learned ones are per object (``<checkpoints>/<method>/<Object>.npz``; a missing svr/ekf file is
 fitted on the fly, :mod:`jaxnae.fitted`). Writes
 
@@ -36,8 +38,10 @@ import numpy as np
 from jaxnae import atomic, data, fitted, metrics, predictors
 
 DEFAULT_CHECKPOINTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "checkpoints")
-METHODS = ("newton", "newton_ls", "svr", "ekf", "nae", "nae_df")
-PER_OBJECT = ("svr", "ekf", "nae", "nae_df")  # fitted or trained on one object: rows of the generalisation matrix
+METHODS = ("newton", "newton_ls", "svr", "ekf", "nae", "nae_df", "nae_orientation")
+PER_OBJECT = ("svr", "ekf", "nae", "nae_df", "nae_orientation")  # fitted or trained on one object: Fig. 9's rows
+LEARNED = {"nae": ("nae", False), "nae_df": ("nae_df", False),  # method: (model, reads orientation)
+           "nae_orientation": ("nae", True)}
 NEWTON_LS_WINDOW = 5
 PAD_MULTIPLE = 32  # frames: test throws are padded to a multiple of this (fewer compiles)
 TRAJECTORY_LEAD_S = 0.4  # Fig. 10 predicts the rest of the flight from the frame this long before the goal
@@ -81,6 +85,11 @@ def load_predictor(method: str, object_name: str, checkpoints: str, root: str | 
     if not os.path.exists(path):
         raise FileNotFoundError(f"no checkpoint for {method} on {object_name}: {path}")
     params, mconf, meta = load_params(path)
+    model, orientation = LEARNED[method]
+    if (mconf.model, mconf.orientation_input) != (model, orientation):
+        raise ValueError(f"{path}: a {mconf.model} checkpoint {'with' if mconf.orientation_input else 'without'} "
+                         f"orientation input, but method {method} is a {model} "
+                         f"{'with' if orientation else 'without'} it")
     return predictors.learned(method, params, mconf), set(meta.get("train_names", []))
 
 

@@ -112,7 +112,9 @@ def write(out: str, root: str, results: dict, summary: dict, gen: dict, samples:
         "from a least-squares fit of the last 5; `svr` Kim et al.'s support vector regression of the "
         "acceleration from the velocity, integrated with RK4 (`jaxnae/svr.py` documents features, kernel, "
         "hyper-parameters); `ekf` an extended Kalman filter on a point mass with gravity and quadratic drag, "
-        "the drag coefficient fitted per object (`jaxnae/ekf.py`); `nae`, `nae_df` the shipped checkpoints. "
+        "the drag coefficient fitted per object (`jaxnae/ekf.py`); `nae`, `nae_df` the shipped checkpoints "
+        "(the paper's models: positions only); `nae_orientation` NAE whose encoder also reads each observed "
+        "frame's measured orientation (not the paper's model; `--orientation-input`). "
         "svr and ekf are fitted on each object's training split (`python -m jaxnae.fitted`).\n",
         "## Table I: Leading Time (s), mean ± std over throws\n",
         table_i(summary, objects) + "\n",

@@ -13,15 +13,17 @@ from jaxnae import data, evaluate, fitted, metrics, predictors, train
 
 def test_evaluate_writes_the_contracted_outputs(synthetic_root, tmp_path):
     ckpts = tmp_path / "checkpoints"
-    for model, epochs in (("nae", 2), ("nae_df", 0)):
+    for method, epochs in (("nae", 2), ("nae_df", 0), ("nae_orientation", 0)):
         # NAE-DF: no training epoch (its compile is the slow part), the filter as initialised on the NAE above,
-        # which a fine-tune validates and keeps as its epoch 0
-        config = train.Config(data=synthetic_root, object="Banana", model=model, out=str(tmp_path / model),
+        # which a fine-tune validates and keeps as its epoch 0; the orientation NAE likewise starts as that NAE
+        model, orientation = evaluate.LEARNED[method]
+        config = train.Config(data=synthetic_root, object="Banana", model=model, out=str(tmp_path / method),
                               epochs=epochs, width=8, layers=1, splits=1, batch_size=4, eval_every=1000,
-                              init_from=str(tmp_path / "nae" / "best.npz") if model == "nae_df" else "")
+                              orientation_input=orientation,
+                              init_from=str(tmp_path / "nae" / "best.npz") if method != "nae" else "")
         train.run(config, progress=False)
-        os.makedirs(ckpts / model, exist_ok=True)
-        shutil.copy(tmp_path / model / "best.npz", ckpts / model / "Banana.npz")
+        os.makedirs(ckpts / method, exist_ok=True)
+        shutil.copy(tmp_path / method / "best.npz", ckpts / method / "Banana.npz")
     out = tmp_path / "eval"
     # svr and ekf have no saved fit here: they are fitted on the fly on the train split
     summary = evaluate.run(synthetic_root, str(out), evaluate.METHODS, str(ckpts), progress=False)
@@ -49,6 +51,10 @@ def test_evaluate_writes_the_contracted_outputs(synthetic_root, tmp_path):
         assert ("goal_cov" in arrays) == (method in ("ekf", "nae_df"))
         if "goal_cov" in arrays:
             assert arrays["goal_cov"].shape == pred.shape + (3,)
+    # the orientation NAE's new encoder rows start at zero: it predicts what the NAE it started from predicts
+    stem = os.listdir(out / "predictions" / "nae" / "Banana")[0]
+    np.testing.assert_allclose(np.load(out / "predictions" / "nae_orientation" / "Banana" / stem)["goal_pred"],
+                               np.load(out / "predictions" / "nae" / "Banana" / stem)["goal_pred"], atol=1e-5)
     gen = json.load(open(out / "generalization.json"))
     assert set(gen) == set(evaluate.PER_OBJECT)
     for method in gen:
@@ -59,6 +65,14 @@ def test_evaluate_writes_the_contracted_outputs(synthetic_root, tmp_path):
         assert text in report
     for png in ("error_vs_frames_to_goal.png", "generalization.png", "trajectories.png"):
         assert (out / png).stat().st_size > 1000
+
+
+    # a checkpoint in the wrong method's folder is refused, naming the file
+    for wrong, right in (("nae_orientation", "nae"), ("nae", "nae_orientation"), ("nae", "nae_df")):
+        shutil.copy(ckpts / right / "Banana.npz", ckpts / wrong / "Banana.npz")
+        with pytest.raises(ValueError, match=f"{wrong}.Banana.npz.*method {wrong} is"):
+            evaluate.load_predictor(wrong, "Banana", str(ckpts))
+        shutil.copy(tmp_path / wrong / "best.npz", ckpts / wrong / "Banana.npz")
 
 
 def test_generalisation_runner_on_two_objects(tmp_path):

@@ -1,0 +1,32 @@
+"""The shipped ``checkpoints/``: every learned method has a file per object that loads as that method, and none
+was trained on a throw of the validation split it is evaluated on."""
+
+import os
+
+import numpy as np
+import pytest
+
+from jaxnae import data, evaluate
+
+DATASET = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "nae_paper_dataset", "origin")
+
+
+@pytest.mark.parametrize("method", sorted(evaluate.LEARNED))
+def test_every_object_has_a_file_of_the_right_kind(method):
+    for object_name in data.OBJECTS:
+        predictor, trained_on = evaluate.load_predictor(method, object_name, evaluate.DEFAULT_CHECKPOINTS)
+        assert predictor.reads_orientation == evaluate.LEARNED[method][1]
+        assert (predictor.goal_beliefs is not None) == (evaluate.LEARNED[method][0] == "nae_df")
+        assert trained_on and all(name.startswith(f"trimmed_{object_name}_") for name in trained_on)
+
+
+@pytest.mark.skipif(not os.path.isdir(DATASET), reason="the paper's dataset is not at ../shared/data")
+@pytest.mark.parametrize("method", sorted(evaluate.LEARNED))
+def test_trained_on_the_train_split_only(method):
+    for object_name in data.OBJECTS:
+        files = data.object_files(DATASET, object_name)
+        stems = np.array([os.path.splitext(os.path.basename(f))[0] for f in files])
+        train, val = data.split_indices(len(files), seed=0)
+        _, trained_on = evaluate.load_predictor(method, object_name, evaluate.DEFAULT_CHECKPOINTS)
+        assert trained_on <= set(stems[train]), f"{method} {object_name}: trained on files outside the train split"
+        assert not trained_on & set(stems[val]), f"{method} {object_name}: trained on validation throws"
