@@ -65,8 +65,6 @@ def test_evaluate_writes_the_contracted_outputs(synthetic_root, tmp_path):
         assert text in report
     for png in ("error_vs_frames_to_goal.png", "generalization.png", "trajectories.png"):
         assert (out / png).stat().st_size > 1000
-
-
     # a checkpoint in the wrong method's folder is refused, naming the file
     for wrong, right in (("nae_orientation", "nae"), ("nae", "nae_orientation"), ("nae", "nae_df")):
         shutil.copy(ckpts / right / "Banana.npz", ckpts / wrong / "Banana.npz")
