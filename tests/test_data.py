@@ -119,7 +119,11 @@ def test_orientation_flips_are_held_over_causally():
     rng = np.random.default_rng()
     n = 60
     t = np.arange(n) / 120.0
-    clean = (Rotation.from_rotvec(np.outer(t, rng.normal(scale=12.0, size=3))) * Rotation.random()).as_matrix()
+    # tumbling at up to 20 rad/s, the fastest real object's rate: a frame after a 3-frame flip is then within
+    # 4 * 20 / 120 < MAX_ROTATION_STEP rad of the last accepted one (faster spins would be held on by design)
+    axis = rng.normal(size=3)
+    omega = rng.uniform(5.0, 20.0) * axis / np.linalg.norm(axis)
+    clean = (Rotation.from_rotvec(np.outer(t, omega)) * Rotation.random(rng=rng)).as_matrix()
     flip = Rotation.from_rotvec(np.pi * np.array([0.0, 0.0, 1.0])).as_matrix()
     measured = clean.copy()
     flipped = [10, 25, 26, 40, 41, 42]
