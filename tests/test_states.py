@@ -131,4 +131,5 @@ def test_augmentation_turns_the_orientation_with_the_world():
                                    np.asarray(augment.transform_positions(p, rot, pivot, shift)) + moved @ r, atol=1e-5)
         np.testing.assert_allclose(moved @ np.swapaxes(moved, -1, -2), np.broadcast_to(np.eye(3), moved.shape), atol=1e-5)
         wrong = rot_body @ np.asarray(rot)  # turning the body frame instead of the world
-        assert np.abs(wrong - moved).max() > 1e-2
+        turn = np.arccos(np.clip((np.trace(np.asarray(rot)) - 1.0) / 2.0, -1.0, 1.0))  # rad; random, may be small
+        assert np.abs(wrong - moved).max() > 0.2 * turn  # over 20 random bodies the gap is at least 0.59 * turn
