@@ -38,10 +38,10 @@ import numpy as np
 from jaxnae import atomic, data, fitted, metrics, predictors
 
 DEFAULT_CHECKPOINTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "checkpoints")
-METHODS = ("newton", "newton_ls", "svr", "ekf", "nae", "nae_df", "nae_orientation")
-PER_OBJECT = ("svr", "ekf", "nae", "nae_df", "nae_orientation")  # fitted or trained on one object: Fig. 9's rows
 LEARNED = {"nae": ("nae", False), "nae_df": ("nae_df", False),  # method: (model, reads orientation)
            "nae_orientation": ("nae", True)}
+PER_OBJECT = tuple(fitted.MODULES) + tuple(LEARNED)  # fitted or trained on one object: Fig. 9's rows
+METHODS = ("newton", "newton_ls") + PER_OBJECT
 NEWTON_LS_WINDOW = 5
 PAD_MULTIPLE = 32  # frames: test throws are padded to a multiple of this (fewer compiles)
 TRAJECTORY_LEAD_S = 0.4  # Fig. 10 predicts the rest of the flight from the frame this long before the goal

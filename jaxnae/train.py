@@ -175,8 +175,8 @@ def check_config(config: Config) -> None:
     at_least = {"batch_size": 1, "width": 1, "layers": 1, "splits": 1, "eval_every": 1, "warmup_epochs": 0,
                 "sim_throws": 1}
     positive = ("lr", "filter_lr_scale", "feature_lr_scale", "clip_norm", "scale_position", "scale_velocity",
-                "scale_acceleration", "position_std", "init_q_std_position", "init_q_std_velocity", "init_q_std_acceleration",
-                "init_r_std")
+                "scale_acceleration", "position_std", "init_q_std_position", "init_q_std_velocity",
+                "init_q_std_acceleration", "init_r_std")
     non_negative = ("end_lr_ratio", "weight_decay", "ema_epochs", "horizon_s", "w_teacher", "w_free", "w_recon",
                     "w_filter", "gamma", "max_angle", "shift_xz", "shift_y")
     values = config._asdict()

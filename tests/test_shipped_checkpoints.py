@@ -6,9 +6,8 @@ import os
 import numpy as np
 import pytest
 
+from conftest import REAL_DATA
 from jaxnae import data, evaluate
-
-DATASET = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "nae_paper_dataset", "origin")
 
 
 @pytest.mark.parametrize("method", sorted(evaluate.LEARNED))
@@ -20,11 +19,11 @@ def test_every_object_has_a_file_of_the_right_kind(method):
         assert trained_on and all(name.startswith(f"trimmed_{object_name}_") for name in trained_on)
 
 
-@pytest.mark.skipif(not os.path.isdir(DATASET), reason="the paper's dataset is not at ../shared/data")
+@pytest.mark.skipif(not os.path.isdir(REAL_DATA), reason="the paper's dataset is not at ../shared/data")
 @pytest.mark.parametrize("method", sorted(evaluate.LEARNED))
 def test_trained_on_the_train_split_only(method):
     for object_name in data.OBJECTS:
-        files = data.object_files(DATASET, object_name)
+        files = data.object_files(REAL_DATA, object_name)
         stems = np.array([os.path.splitext(os.path.basename(f))[0] for f in files])
         train, val = data.split_indices(len(files), seed=0)
         _, trained_on = evaluate.load_predictor(method, object_name, evaluate.DEFAULT_CHECKPOINTS)
