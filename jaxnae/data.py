@@ -122,9 +122,11 @@ def rotation_matrices(quaternion) -> np.ndarray:
     return np.stack([np.stack(r, -1) for r in rows], -2)
 
 
-def _turn_cos(a, b):
-    """Cosine of the angle turned from rotations a to b [..., 3, 3]: trace(aᵀ b) = 1 + 2 cos(angle)."""
-    return (np.sum(a * b, axis=(-2, -1)) - 1.0) / 2.0
+def turn_cos(a, b):
+    """Cosine of the angle turned from rotations a to b [..., 3, 3]: trace(aᵀ b) = 1 + 2 cos(angle).
+
+    numpy or jax arrays (only arithmetic and ``.sum``), so the online stream holds flips as this module does."""
+    return ((a * b).sum(axis=(-2, -1)) - 1.0) / 2.0
 
 
 def hold_orientation_flips(rotation, max_step: float = MAX_ROTATION_STEP, max_hold: int = MAX_ORIENTATION_HOLD):
@@ -136,11 +138,11 @@ def hold_orientation_flips(rotation, max_step: float = MAX_ROTATION_STEP, max_ho
     about 0.2 rad in one 8 ms frame. Returns (rotations, number of frames held)."""
     out = np.array(rotation, np.float64, copy=True)
     min_cos = np.cos(max_step)
-    if np.all(_turn_cos(out[:-1], out[1:]) >= min_cos):
+    if np.all(turn_cos(out[:-1], out[1:]) >= min_cos):
         return out, 0  # no step too large: nothing to hold (the case of almost every throw)
     held = run = 0
     for k in range(1, len(out)):
-        if _turn_cos(out[k - 1], out[k]) < min_cos and run < max_hold:  # out[k - 1] is the last accepted
+        if turn_cos(out[k - 1], out[k]) < min_cos and run < max_hold:  # out[k - 1] is the last accepted
             out[k] = out[k - 1]
             held, run = held + 1, run + 1
         else:

@@ -2,11 +2,17 @@
 
     state = init(params, config)                  # config: OnlineConfig (holds the checkpoint's ModelConfig)
     state, out = step(params, state, Frame(t, position))   # once per mocap frame, jitted
+    state, out = step(params, state, Frame(t, position, rotation))   # a model that reads the orientation
 
-A frame is a time stamp (s, float32) and a position (m, y up). ``step`` fuses the frame into the carried
-state and predicts ``config.horizon`` frames ahead (default 120 = 1 s at ``config.dt``). What it carries is
-exactly what the offline predictors compute for the newest frame, incrementally:
+A frame is a time stamp (s, float32), a position (m, y up) and, for a model that reads the measured orientation
+(``ModelConfig.orientation_input``, the ``nae_orientation`` method), the world-from-body rotation [3, 3] of the
+y-up world (:func:`jaxnae.data.rotation_matrices` of the mocap's (x, y, z, w) quaternion). ``step`` fuses the
+frame into the carried state and predicts ``config.horizon`` frames ahead (default 120 = 1 s at ``config.dt``).
+What it carries is exactly what the offline predictors compute for the newest frame, incrementally:
 
+- for a model that reads the orientation, the newest accepted frame's orientation with mocap flips held over
+  as :func:`jaxnae.data.hold_orientation_flips` holds them for training and evaluation (a turn of more than
+  ``max_rotation_step`` from the last kept orientation is held, up to ``max_orientation_hold`` frames in a row);
 - the last ``causal_window`` accepted frames (a window, oldest first), from which the newest frame's causal
   state is fitted (:func:`jaxnae.states.local_quadratic_state`, the same fit as the whole throw's);
 - the LSTM carry after the newest frame and NAE's one-step prediction from it (a one-row
@@ -22,8 +28,9 @@ throw ``out.mean`` equals ``predictors.nae_trajectory`` / ``nae_df_trajectory`` 
 The stream never raises and never outputs NaN. Every output carries ``flags``, an int32 bitfield:
 
     ACCEPTED     the frame was fused
-    NOT_FINITE   NaN/inf in the time stamp or position: ignored
-    IMPLAUSIBLE  |position| > max_abs_position, |t| > max_abs_time, or a jump from the last accepted frame
+    NOT_FINITE   NaN/inf in the time stamp or position (or, for a model that reads it, the rotation): ignored
+    IMPLAUSIBLE  |position| > max_abs_position, |t| > max_abs_time, a rotation that is not one (|RᵀR - I| >
+                 0.01; read only by a model that reads it), or a jump from the last accepted frame
                  faster than max_speed: ignored (``max_rejects`` such jumps in a row start a new throw instead)
     MILLIMETRES  |position| is implausible in metres but plausible in millimetres (set with IMPLAUSIBLE);
                  the CLI refuses such a stream at its start, :func:`check_units` does for arrays
@@ -52,7 +59,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnae import intercept, kalman, lstm, nae, nae_df, predictors, states
+from jaxnae import data, intercept, kalman, lstm, nae, nae_df, predictors, states
 from jaxnae.data import FRAME_DT
 
 ACCEPTED = 1 << 0
@@ -67,6 +74,7 @@ FLAGS = {"ACCEPTED": ACCEPTED, "NOT_FINITE": NOT_FINITE, "IMPLAUSIBLE": IMPLAUSI
          "STALE": STALE, "DROPPED": DROPPED, "RESET": RESET, "NO_ESTIMATE": NO_ESTIMATE}
 
 DEFAULT_WORKSPACE = ("plane", (0.0, 1.0, 0.0, 0.0, 1.0, 0.0))  # below y = 1 m (about where the throws end)
+MAX_ROTATION_ERROR = 0.01  # max |RᵀR - I| entry of a rotation that is one (float32 quaternions give ~1e-7)
 
 
 def flag_names(flags: int) -> list:
@@ -89,11 +97,14 @@ class OnlineConfig:
     max_abs_position: float = 20.0  # m
     max_abs_time: float = 1e5  # s, a later stamp is implausible (float32 resolves 8 ms there: rebase the clock)
     max_rejects: int = 3  # this many implausible jumps in a row start a new throw
+    max_rotation_step: float = data.MAX_ROTATION_STEP  # rad from the last kept orientation: more is a mocap flip
+    max_orientation_hold: int = data.MAX_ORIENTATION_HOLD  # frames in a row a flip is held before it is taken
 
 
 class Frame(NamedTuple):
     t: jax.Array  # [] s, float32
     position: jax.Array  # [3] m, y up
+    rotation: jax.Array | None = None  # [3, 3] world-from-body (y-up world); needed by a model reading orientation
 
 
 class OnlineState(NamedTuple):
@@ -105,6 +116,8 @@ class OnlineState(NamedTuple):
     acceleration: jax.Array  # [W, 3] m/s², NAE's estimate of each window frame's acceleration (start_window > 0; else zeros)
     frames: jax.Array  # [] int32, frames accepted in the current throw
     rejects: jax.Array  # [] int32, implausible jumps in a row
+    rotation: jax.Array  # [3, 3] orientation of the newest frame, flips held (identity unless the model reads it)
+    held: jax.Array  # [] int32, frames in a row whose orientation was held over
     causal: jax.Array  # [9] causal state (p, v, a) of the newest frame, SI
     forced: nae.Rollout  # NAE after the newest frame: state [9] (next frame), hidden [width], carry
     belief: kalman.Gaussian | None  # NAE-DF: mean [9], cov [9, 9] after the newest frame; None for NAE
@@ -133,9 +146,6 @@ def init(params, config: OnlineConfig | predictors.ModelConfig = OnlineConfig(),
     is_df = isinstance(params, nae_df.NAEDFParams)
     if is_df != (config.model.model == "nae_df"):
         raise ValueError(f"params are {type(params).__name__} but the config's model is {config.model.model!r}")
-    if config.model.orientation_input:
-        raise ValueError("this model reads the measured orientation (orientation_input); the online stream "
-                         "takes positions only")
     if workspace is None:
         workspace = intercept.as_workspace(*DEFAULT_WORKSPACE)
     inner = predictors.inner_nae(params)
@@ -147,7 +157,8 @@ def init(params, config: OnlineConfig | predictors.ModelConfig = OnlineConfig(),
         config=config, workspace=jax.tree.map(lambda x: jnp.asarray(x, dtype), workspace),
         t=jnp.zeros(w, dtype), position=jnp.zeros((w, 3), dtype), weight=jnp.zeros(w, dtype),
         acceleration=jnp.zeros((w, 3), dtype),
-        frames=jnp.zeros((), jnp.int32), rejects=jnp.zeros((), jnp.int32), causal=zero9,
+        frames=jnp.zeros((), jnp.int32), rejects=jnp.zeros((), jnp.int32), rotation=jnp.eye(3, dtype=dtype),
+        held=jnp.zeros((), jnp.int32), causal=zero9,
         forced=nae.Rollout(zero9, jnp.zeros(width, dtype), lstm.zero_carry(inner.lstm), zero9),
         belief=nae_df.initial_belief(config.model.filter, zero9) if is_df else None)
     if batch is not None:
@@ -159,11 +170,25 @@ def _where(cond, a, b):
     return jax.tree.map(lambda x, y: jnp.where(cond, x, y), a, b)
 
 
-def _fuse(params, state: OnlineState, t, position) -> OnlineState:
-    """The state after accepting frame (t, position) as the throw's next frame (frame 0 if it has none)."""
+def _hold_flip(cfg: OnlineConfig, state: OnlineState, rotation):
+    """(orientation to use, frames held in a row) for the throw's next frame: a turn of more than
+    ``max_rotation_step`` from the last kept orientation keeps that one, up to ``max_orientation_hold`` frames."""
+    flip = (data.turn_cos(state.rotation, rotation) < jnp.cos(cfg.max_rotation_step)) & \
+        (state.held < cfg.max_orientation_hold) & (state.frames > 0)
+    return jnp.where(flip, state.rotation, rotation), jnp.where(flip, state.held + 1, 0).astype(jnp.int32)
+
+
+def _fuse(params, state: OnlineState, t, position, rotation) -> OnlineState:
+    """The state after accepting frame (t, position, rotation) as the throw's next frame (frame 0 if it has
+    none); ``rotation`` is read only by a model that reads the orientation."""
     cfg, mcfg = state.config, state.config.model
     inner = predictors.inner_nae(params)
     first = state.frames == 0
+    held = state.held
+    if mcfg.orientation_input:
+        rotation, held = _hold_flip(cfg, state, rotation)
+    else:
+        rotation = state.rotation
     # empty slots (weight 0) hold the newest frame, so that no stale value can overflow the fit
     t_win, p_win, w_win, causal = states.push_window(state.t, state.position, state.weight, t, position)
     start = causal.at[:3].set(position) if mcfg.measured_start else causal
@@ -176,7 +201,9 @@ def _fuse(params, state: OnlineState, t, position) -> OnlineState:
         n = mcfg.start_window
         p, v = states.known_acceleration_fit(t_win[-n:], p_win[-n:], w_win[-n:], a_win[-n:])
         start = jnp.where(jnp.sum(w_win[-n:]) >= states.MIN_FIT_FRAMES, jnp.concatenate([p, v, causal[6:9]]), causal)
-    carry, hidden, next_state = nae._step(inner, state.forced.carry, nae.encode(inner, causal), start, cfg.dt)
+    feature = predictors.encoder_features(mcfg, rotation)
+    carry, hidden, next_state = nae._step(inner, state.forced.carry, nae.encode(inner, causal, feature), start,
+                                          cfg.dt)
     belief = None
     if state.belief is not None:  # NAE-DF: fuse the position and NAE's acceleration for this frame
         fcfg = mcfg.filter
@@ -189,7 +216,8 @@ def _fuse(params, state: OnlineState, t, position) -> OnlineState:
             belief0 = nae_df._fuse_acceleration(params, fcfg, belief0, acc, acc_hidden)
         belief = _where(first, belief0, fused)
     frames = jnp.minimum(state.frames, jnp.iinfo(jnp.int32).max - 1) + 1
-    return state._replace(t=t_win, position=p_win, weight=w_win, acceleration=a_win, frames=frames, causal=causal,
+    return state._replace(t=t_win, position=p_win, weight=w_win, acceleration=a_win, frames=frames,
+                          rotation=rotation, held=held, causal=causal,
                           forced=nae.Rollout(next_state, hidden, carry, start), belief=belief)
 
 
@@ -219,18 +247,32 @@ def predict(params, state: OnlineState, flags=None) -> Output:
 
 
 def step(params, state: OnlineState, frame: Frame) -> tuple[OnlineState, Output]:
-    """Fuse one mocap frame (or ignore it, flagged) and predict: (new state, :class:`Output`)."""
+    """Fuse one mocap frame (or ignore it, flagged) and predict: (new state, :class:`Output`).
+
+    A model that reads the orientation needs ``frame.rotation`` (ValueError when it is None); other models
+    ignore it."""
     cfg = state.config
     t = jnp.asarray(frame.t, state.t.dtype)
     p = jnp.asarray(frame.position, state.t.dtype)
     finite = jnp.isfinite(t) & jnp.all(jnp.isfinite(p))
+    not_rotation = jnp.zeros((), bool)
+    if cfg.model.orientation_input:
+        if frame.rotation is None:
+            raise ValueError("this model reads the measured orientation (orientation_input): give every Frame "
+                             "a rotation [3, 3] (world-from-body, y up)")
+        r = jnp.asarray(frame.rotation, state.t.dtype)
+        finite = finite & jnp.all(jnp.isfinite(r))
+        r = jnp.where(finite, r, jnp.eye(3, dtype=r.dtype))
+        not_rotation = jnp.max(jnp.abs(r.T @ r - jnp.eye(3, dtype=r.dtype))) > MAX_ROTATION_ERROR
+    else:
+        r = state.rotation
     t = jnp.where(finite, t, 0.0)
     p = jnp.where(finite, p, 0.0)
     size = jnp.sqrt(jnp.sum(p**2))
     too_far = size > cfg.max_abs_position
     millimetres = too_far & (size <= 1000.0 * cfg.max_abs_position)
     too_late = jnp.abs(t) > cfg.max_abs_time
-    good = finite & ~too_far & ~too_late
+    good = finite & ~too_far & ~too_late & ~not_rotation
 
     have = state.frames > 0
     gap = t - state.t[-1]
@@ -244,14 +286,15 @@ def step(params, state: OnlineState, frame: Frame) -> tuple[OnlineState, Output]
 
     fresh = init(params, cfg, state.workspace)
     base = _where(reset, fresh, state)
-    new = _where(accept, _fuse(params, base, t, p), state)
+    new = _where(accept, _fuse(params, base, t, p, r), state)
     rejects = jnp.where(accept, 0, jnp.where(good & jump, state.rejects + 1, state.rejects))
     new = new._replace(rejects=rejects.astype(jnp.int32))
 
     def bit(cond, b):
         return jnp.where(cond, b, 0)
 
-    flags = (bit(accept, ACCEPTED) | bit(~finite, NOT_FINITE) | bit(finite & (too_far | too_late), IMPLAUSIBLE)
+    flags = (bit(accept, ACCEPTED) | bit(~finite, NOT_FINITE)
+             | bit(finite & (too_far | too_late | not_rotation), IMPLAUSIBLE)
              | bit(finite & millimetres, MILLIMETRES) | bit(good & stale, STALE)
              | bit(good & jump & ~persistent, IMPLAUSIBLE) | bit(reset, RESET)
              | bit(accept & have & ~reset & (gap > 1.5 * cfg.dt), DROPPED)).astype(jnp.int32)
@@ -259,7 +302,8 @@ def step(params, state: OnlineState, frame: Frame) -> tuple[OnlineState, Output]
 
 
 def run_stream(params, state: OnlineState, frames: Frame) -> tuple[OnlineState, Output]:
-    """``step`` over frames (t [N], position [N, 3]) in one ``lax.scan``: (final state, outputs [N, ...])."""
+    """``step`` over frames (t [N], position [N, 3], rotation [N, 3, 3] or None) in one ``lax.scan``: (final
+    state, outputs [N, ...])."""
     return jax.lax.scan(lambda s, f: step(params, s, f), state, frames)
 
 
@@ -308,13 +352,15 @@ def _object_of(path: str) -> str:
 
 def replay(path: str, checkpoint: str, horizon: int, workspace, plot: str | None = None) -> dict:
     """Replay a recorded throw through the online step; print the predicted goal against the truth."""
-    from jaxnae import data, metrics
+    from jaxnae import metrics
 
     raw = data.load_file(path)
     check_units(raw.position, what=path)
     params, config = _load(checkpoint, horizon)
     t = (raw.t - raw.t[0]).astype(np.float32)
-    frames = Frame(jnp.asarray(t), jnp.asarray(raw.position, jnp.float32))
+    rotation = (jnp.asarray(data.rotation_matrices(raw.quaternion), jnp.float32)
+                if config.model.orientation_input else None)  # flips are held by the stream itself
+    frames = Frame(jnp.asarray(t), jnp.asarray(raw.position, jnp.float32), rotation)
     _, outs = jax.jit(run_stream)(params, init(params, config, workspace), frames)
     n = len(t)
     goal_t, goal = t[-1], raw.position[-1]
@@ -369,25 +415,35 @@ def _frame_json(out, t_origin: float, with_trajectory: bool) -> dict:
 
 def stdin_stream(checkpoint: str, horizon: int, workspace, inp=sys.stdin, outp=sys.stdout,
                  with_trajectory: bool = False) -> int:
-    """Read lines ``t x y z`` (s, m, y up), write one JSON line per frame; returns the exit status."""
+    """Read lines ``t x y z`` (s, m, y up), or ``t x y z qx qy qz qw`` (the orientation quaternion, scalar
+    last, as the dataset's files; needed by a model that reads it, ignored by others), write one JSON line per
+    frame; returns the exit status. A line that cannot be read gets an error line and counts as a NaN frame."""
     params, config = _load(checkpoint, horizon)
+    orientation = config.model.orientation_input
     step_fn = jax.jit(step)
     state = init(params, config, workspace)
     origin = None
     seen_good = False
+    expected = "'t x y z qx qy qz qw'" if orientation else "'t x y z' or 't x y z qx qy qz qw'"
     for number, line in enumerate(inp, 1):
         fields = line.split()
         if not fields or fields[0].startswith("#"):
             continue
+        values = np.full(8, np.nan)
         try:
-            t, x, y, z = (float(v) for v in fields)
+            if len(fields) not in ((8,) if orientation else (4, 8)):
+                raise ValueError
+            values[:len(fields)] = [float(v) for v in fields]
         except ValueError:
-            print(json.dumps({"line": number, "error": f"expected 't x y z', got {line.strip()!r}"}), file=outp)
-            t, x, y, z = (float("nan"),) * 4
+            print(json.dumps({"line": number, "error": f"expected {expected}, got {line.strip()!r}"}), file=outp)
+            values[:] = np.nan
+        t, x, y, z = values[:4]
         if origin is None and np.isfinite(t):
             origin = t
         rel = t - origin if origin is not None else t
-        state, out = step_fn(params, state, Frame(np.float32(rel), np.asarray([x, y, z], np.float32)))
+        with np.errstate(invalid="ignore", divide="ignore"):  # a zero quaternion gives NaN: flagged NOT_FINITE
+            rotation = np.asarray(data.rotation_matrices(values[4:]), np.float32) if orientation else None
+        state, out = step_fn(params, state, Frame(np.float32(rel), np.asarray([x, y, z], np.float32), rotation))
         flags = int(out.flags)
         if not seen_good and flags & MILLIMETRES:
             print(f"line {number}: position ({x}, {y}, {z}) is {np.linalg.norm([x, y, z]):.1f} from the origin: "
@@ -403,7 +459,8 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     src = ap.add_mutually_exclusive_group(required=True)
     src.add_argument("--replay", metavar="FILE.npz", help="replay a recorded throw (the dataset's npz layout)")
-    src.add_argument("--stdin", action="store_true", help="read lines 't x y z', write one JSON line per frame")
+    src.add_argument("--stdin", action="store_true", help="read lines 't x y z' (or 't x y z qx qy qz qw', "
+                     "needed by a model that reads the orientation), write one JSON line per frame")
     ap.add_argument("--checkpoint", help="default: checkpoints/nae_df/<Object>.npz, the object read from the "
                     "replayed file's name (Banana otherwise)")
     ap.add_argument("--plot", metavar="PNG", help="with --replay: save the predicted goal over time")

@@ -8,17 +8,18 @@ from conftest import parabola
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from jaxnae import intercept, nae, nae_df, online, predictors, train
+from jaxnae import data, intercept, nae, nae_df, online, predictors, train
 
 CHECKPOINT = os.path.join(os.path.dirname(__file__), "..", "checkpoints", "nae_df", "Banana.npz")
 DT = 1 / 120
 
 
 def _small_model(kind: str, seed: int = 0, measured_start: bool = False, dtype=jnp.float64, start_window: int = 0,
-                 aligned: bool = True):
-    """A random NAE / NAE-DF (width 16, 2 layers) with a realistic normaliser, in ``dtype``."""
+                 aligned: bool = True, orientation: bool = False):
+    """A random NAE / NAE-DF (width 16, 2 layers) with a realistic normaliser, in ``dtype`` (``orientation``: its
+    encoder reads the orientation)."""
     config = predictors.ModelConfig(model=kind, width=16, layers=2, measured_start=measured_start,
-                                    start_window=start_window,
+                                    start_window=start_window, orientation_input=orientation,
                                     filter=nae_df.FilterConfig(aligned_acceleration=aligned))
     norm = nae.Normalizer(jnp.array([0, 1.2, -1, 0, 0, 3, 0, -9, 0.0]), jnp.array([0.5, 0.3, 1, 1, 2, 2, 3, 3, 3.0]))
     params = predictors.init_params(config, jax.random.PRNGKey(seed), norm)
@@ -34,14 +35,14 @@ def _throw(n=30, seed=0, drop=(11, 12, 20)):
     return t, p
 
 
-def _offline(params, config, t, p, horizon):
+def _offline(params, config, t, p, horizon, rotation=None):
     """The offline predictor observing frames 0..k, for every k: mean [n, H, 9] (and cov [n, H, 9, 9])."""
     n = len(t)
     fn = predictors.nae_trajectory if config.model == "nae" else predictors.nae_df_trajectory
 
     def at(k):
         mask = (jnp.arange(n) <= k).astype(t.dtype)
-        return fn(params, config, t, p, mask, horizon)
+        return fn(params, config, t, p, mask, horizon, rotation=rotation)
 
     return jax.jit(jax.vmap(at))(jnp.arange(n))
 
@@ -272,10 +273,108 @@ def test_units_check_and_stdin_cli(capsys):
     assert "millimetres" in capsys.readouterr().err
 
 
-def test_a_model_that_reads_the_orientation_is_refused_by_the_position_stream():
-    config = predictors.ModelConfig(model="nae", width=8, layers=1, orientation_input=True)
-    params = predictors.init_params(config, jax.random.PRNGKey(0), nae.Normalizer(jnp.zeros(9), jnp.ones(9)))
-    with pytest.raises(ValueError, match="orientation"):
-        online.init(params, config)
-    online.init(params._replace(encoder=nae.Dense(params.encoder.weight[:9], params.encoder.bias)),
-                config._replace(orientation_input=False))  # the same model without it streams
+def _tumbling(n, seed=0, flip=(14, 17), lasting=20):
+    """Rotations [n, 3, 3] of a body tumbling at 10 rad/s about a random axis (frame period DT), with a mocap
+    flip (half a turn about the body's z) over frames ``flip`` and a lasting half turn about its x from frame
+    ``lasting`` on (longer than the hold, so the stream must take it)."""
+    rng = np.random.default_rng(seed)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    half = 0.5 * 10.0 * DT * np.arange(n)
+    spin = data.rotation_matrices(np.concatenate([np.sin(half)[:, None] * axis, np.cos(half)[:, None]], 1))
+    start = data.rotation_matrices(rng.normal(size=4))
+    r = start @ spin
+    r[flip[0]:flip[1]] = r[flip[0]:flip[1]] @ np.diag([-1.0, -1.0, 1.0])
+    r[lasting:] = r[lasting:] @ np.diag([1.0, -1.0, -1.0])
+    return r
+
+
+@pytest.mark.parametrize("kind", ["nae", "nae_df"])
+def test_stream_with_orientation_equals_offline_predictor_float64(kind):
+    """A model that reads the orientation: online after frames 0..k, fed the raw mocap rotations (flips and
+    all), == the offline predictor on frames 0..k fed the rotations as ``data.hold_orientation_flips`` holds
+    them for training and evaluation (float64 numpy, the whole throw at once)."""
+    with jax.enable_x64(True):
+        params, config = _small_model(kind, orientation=True)
+        t, p = _throw()
+        raw = _tumbling(len(t))
+        held, n_held = data.hold_orientation_flips(raw)
+        assert n_held == 3 + online.OnlineConfig.max_orientation_hold  # the flip, then the lasting turn's hold
+        horizon = 20
+        cfg = online.OnlineConfig(model=config, horizon=horizon)
+        t, p = jnp.asarray(t), jnp.asarray(p)
+        _, outs = jax.jit(online.run_stream)(params, online.init(params, cfg),
+                                             online.Frame(t, p, jnp.asarray(raw)))
+        assert np.all(np.asarray(outs.flags) & online.ACCEPTED)
+        ref, unheld = (_offline(params, config, t, p, horizon, jnp.asarray(r)) for r in (held, raw))
+        if kind == "nae_df":
+            np.testing.assert_allclose(outs.cov, ref.cov, rtol=1e-9, atol=1e-14)
+            ref, unheld = ref.mean, unheld.mean
+        got = outs.mean
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
+        # a wrong answer fails: the unheld flips change the predictions from the flip on, not before it
+        diff = np.max(np.abs(np.asarray(got) - np.asarray(unheld)), axis=tuple(range(1, got.ndim)))
+        assert np.all(diff[:14] < 1e-12) and np.all(diff[14:] > 1e-6)
+        if kind == "nae":
+            no_orientation = jax.jit(online.run_stream)(params, online.init(params, cfg),
+                                                        online.Frame(t, p, jnp.asarray(held[:1].repeat(len(t), 0))))
+            assert np.min(np.max(np.abs(np.asarray(no_orientation[1].mean[1:] - got[1:])), axis=(1, 2))) > 1e-6
+
+
+def test_orientation_frames_checked():
+    """A model that reads the orientation needs a rotation in every frame; a NaN one is NOT_FINITE, a matrix
+    that is not a rotation IMPLAUSIBLE (both ignored); a position-only model ignores the rotation altogether."""
+    params, config = _small_model("nae", orientation=True, dtype=jnp.float32)
+    cfg = online.OnlineConfig(model=config, horizon=5)
+    t, p = _throw(n=6, drop=())
+    r = _tumbling(6).astype(np.float32)
+    state = online.init(params, cfg)
+    with pytest.raises(ValueError, match="rotation"):
+        online.step(params, state, online.Frame(jnp.float32(0.0), jnp.asarray(p[0], jnp.float32)))
+    step = jax.jit(online.step)
+    state, out = step(params, state, online.Frame(jnp.float32(t[0]), jnp.asarray(p[0]), jnp.asarray(r[0])))
+    assert out.flags & online.ACCEPTED
+    for bad, flag in [(np.full((3, 3), np.nan), online.NOT_FINITE), (1.1 * r[1], online.IMPLAUSIBLE),
+                      (r[1] + 0.05 * np.eye(3), online.IMPLAUSIBLE)]:
+        frame = online.Frame(jnp.float32(t[1]), jnp.asarray(p[1]), jnp.asarray(bad, jnp.float32))
+        new, out = step(params, state, frame)
+        assert out.flags & flag and not out.flags & online.ACCEPTED
+        assert int(new.frames) == 1 and np.all(np.isfinite(np.asarray(out.mean)))
+    new, out = step(params, state, online.Frame(jnp.float32(t[1]), jnp.asarray(p[1]), jnp.asarray(r[1])))
+    assert out.flags & online.ACCEPTED and int(new.frames) == 2
+    plain, plain_cfg = _small_model("nae", dtype=jnp.float32)
+    s0 = online.init(plain, online.OnlineConfig(model=plain_cfg, horizon=5))
+    _, out = jax.jit(online.step)(plain, s0, online.Frame(jnp.float32(0.0), jnp.asarray(p[0]),
+                                                          jnp.full((3, 3), jnp.nan, jnp.float32)))
+    assert out.flags & online.ACCEPTED
+
+
+def test_stdin_cli_with_quaternions():
+    """The shipped orientation NAE over stdin lines 't x y z qx qy qz qw' == ``run_stream`` on the same frames;
+    a line without the quaternion is refused with an error line (a NaN frame)."""
+    import io
+    import json
+
+    path = os.path.join(os.path.dirname(__file__), "..", "checkpoints", "nae_orientation", "Banana.npz")
+    params, config = online._load(path, 30)
+    assert config.model.orientation_input
+    t, p = _throw(n=25, seed=3, drop=())
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=4) + 0.05 * rng.normal(size=(len(t), 4)).cumsum(0)  # a slow random turn, not normalised
+    lines = [" ".join(f"{v:.7f}" for v in (a, *x, *qq)) for a, x, qq in zip(t, p, q)]
+    lines.insert(5, " ".join(lines[5].split()[:4]))
+    buf = io.StringIO()
+    assert online.stdin_stream(path, 30, intercept.as_workspace(*online.DEFAULT_WORKSPACE),
+                               inp=io.StringIO("\n".join(lines)), outp=buf) == 0
+    records = [json.loads(x) for x in buf.getvalue().splitlines()]
+    assert "error" in records[5] and "NOT_FINITE" in records[6]["flag_names"]
+    frames = [r for r in records if "flags" in r]
+    del frames[5]
+    parsed = np.array([[float(v) for v in line.split()] for i, line in enumerate(lines) if i != 5])
+    rotation = data.rotation_matrices(parsed[:, 4:]).astype(np.float32)
+    _, outs = jax.jit(online.run_stream)(params, online.init(params, config),
+                                         online.Frame(jnp.asarray(parsed[:, 0] - parsed[0, 0], jnp.float32),
+                                                      jnp.asarray(parsed[:, 1:4], jnp.float32), jnp.asarray(rotation)))
+    np.testing.assert_allclose([r["state"] for r in frames], np.asarray(outs.state), atol=2e-5)
+    hits = np.asarray(outs.crossing.hit)
+    assert [r["intercept"]["hit"] for r in frames] == hits.tolist()
