@@ -108,18 +108,19 @@ def load_file(path: str, min_frames: int = MIN_FRAMES) -> RawTrajectory:
     return RawTrajectory(path=path, t=t, position=position, quaternion=quaternion)
 
 
-def rotation_matrices(quaternion) -> np.ndarray:
+def rotation_matrices(quaternion, xp=np) -> np.ndarray:
     """World-from-body rotation matrices [..., 3, 3] of quaternions [..., 4] in the files' (x, y, z, w) order.
 
     Normalised first; q and -q give the same matrix. A body-frame vector r is at ``R @ r`` in the (y-up) world.
+    ``xp``: the array module (numpy, in float64; ``jax.numpy`` keeps the input's dtype and traces).
     """
-    q = np.asarray(quaternion, np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    x, y, z, w = np.moveaxis(q, -1, 0)
+    q = np.asarray(quaternion, np.float64) if xp is np else xp.asarray(quaternion)
+    q = q / xp.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = (q[..., i] for i in range(4))
     rows = [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
             [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
-    return np.stack([np.stack(r, -1) for r in rows], -2)
+    return xp.stack([xp.stack(r, -1) for r in rows], -2)
 
 
 def turn_cos(a, b):

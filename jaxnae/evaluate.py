@@ -79,18 +79,25 @@ def load_predictor(method: str, object_name: str, checkpoints: str, root: str | 
         if root is None and not os.path.exists(path):
             raise FileNotFoundError(f"no fitted {method} for {object_name}: {path} (and no data to fit it on)")
         return fitted.load_or_fit(method, object_name, checkpoints, root, skip_bad)
-    from jaxnae.train import load_params
-
     path = checkpoint_path(checkpoints, method, object_name)
     if not os.path.exists(path):
         raise FileNotFoundError(f"no checkpoint for {method} on {object_name}: {path}")
+    params, mconf, meta = load_learned(method, path)
+    return predictors.learned(method, params, mconf), set(meta.get("train_names", []))
+
+
+def load_learned(method: str, path: str):
+    """(params, ModelConfig, meta) of the checkpoint at ``path`` for the learned ``method`` (a key of
+    ``LEARNED``); ValueError naming the file when it holds another kind of model."""
+    from jaxnae.train import load_params
+
     params, mconf, meta = load_params(path)
     model, orientation = LEARNED[method]
     if (mconf.model, mconf.orientation_input) != (model, orientation):
         raise ValueError(f"{path}: a {mconf.model} checkpoint {'with' if mconf.orientation_input else 'without'} "
                          f"orientation input, but method {method} is a {model} "
                          f"{'with' if orientation else 'without'} it")
-    return predictors.learned(method, params, mconf), set(meta.get("train_names", []))
+    return params, mconf, meta
 
 
 def pad_to_multiple(trajectories: data.Trajectories, multiple: int = PAD_MULTIPLE) -> data.Trajectories:

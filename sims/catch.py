@@ -240,7 +240,8 @@ class World(NamedTuple):
     qpos0 (7,), qvel0 (6,): release of the object, MuJoCo world. truth (F, 3): the contact-free flight's
     positions at frames 0..F-1, dataset frame (y up), m. crossing (): time it comes down through the
     catch height, s (inf if it never does). crossing_point (3,): where, MuJoCo world. noise (F, 3): mocap
-    noise, m. fields, aero: this world's physics (``sims.throws.randomize``).
+    noise, m. rot_noise (F, 3): mocap rotation noise, rad (a rotation vector in the body frame, as
+    ``sims.throws`` draws it). fields, aero: this world's physics (``sims.throws.randomize``).
     """
 
     qpos0: jax.Array
@@ -251,6 +252,7 @@ class World(NamedTuple):
     noise: jax.Array
     physics_key: jax.Array
     aero: aero.AeroParams
+    rot_noise: jax.Array
 
 
 def _descending_crossing(times, points, height):
@@ -361,8 +363,9 @@ def make_world(scene_arrays, key, flight_draws=FLIGHT_DRAWS) -> World:
     shift = jnp.where(hit, jnp.concatenate([aim - p_cross[:2], jnp.zeros(1)]), 0.0)
     pos = pos + shift
     noise = profile.noise * jax.random.normal(k_noise, (frames, 3))
+    rot_noise = ranges.quat_noise * jax.random.normal(jax.random.fold_in(k_noise, 1), (frames, 3))  # keeps noise
     return World(qpos0.at[:3].add(shift), qvel0, pos @ jnp.asarray(C_DATA.T, pos.dtype),
-                 jnp.where(hit, t_cross, jnp.inf), p_cross + shift, noise, k_phys, wparams)
+                 jnp.where(hit, t_cross, jnp.inf), p_cross + shift, noise, k_phys, wparams, rot_noise)
 
 
 # --- predictors ------------------------------------------------------------------------------------------
@@ -371,8 +374,9 @@ class Predictor(NamedTuple):
 
     params: a pytree passed to both functions as a traced argument (network weights; an offset).
     init(params, world) -> state (world: ``World``, only the oracle reads it).
-    step(params, state, t, position) -> (state, times (H,), points (H, 3), valid ()): fuse the mocap frame
-    observed at time t (s) and predict positions at ``times`` (absolute, s); valid is False while it
+    step(params, state, t, position, rotation) -> (state, times (H,), points (H, 3), valid ()): fuse the
+    mocap frame observed at time t (s), position (3,) m and orientation (3, 3) (world-from-body, y up; read
+    only by ``nae_orientation``) and predict positions at ``times`` (absolute, s); valid is False while it
     cannot predict.
     """
 
@@ -386,7 +390,7 @@ def _oracle_init(params, world: World):
     return world.truth
 
 
-def _oracle_step(offset, truth, t, position, horizon: int):
+def _oracle_step(offset, truth, t, position, rotation, horizon: int):
     k = jnp.round(t * FRAME_HZ).astype(jnp.int32)
     padded = jnp.concatenate([truth, jnp.repeat(truth[-1:], horizon + 1, axis=0)])
     points = jax.lax.dynamic_slice_in_dim(padded, k + 1, horizon) + offset
@@ -404,7 +408,7 @@ def _newton_init(params, world: World):
     return NewtonState(jnp.zeros(()), jnp.zeros(3), jnp.zeros((), jnp.int32))
 
 
-def _newton_step(params, state: NewtonState, t, position, horizon: int):
+def _newton_step(params, state: NewtonState, t, position, rotation, horizon: int):
     """The paper's Newton: velocity from the last two frames, then a gravity-only parabola."""
     v = (position - state.position) / jnp.maximum(t - state.t, 1e-6)
     tau = FRAME_DT * jnp.arange(1, horizon + 1)
@@ -420,11 +424,12 @@ def _learned_init(bundle, world: World):
     return online.init(params, config)
 
 
-def _learned_step(bundle, state, t, position, horizon: int):
+def _learned_step(bundle, state, t, position, rotation, horizon: int):
     from jaxnae import online
 
     params, _ = bundle
-    state, out = online.step(params, state, online.Frame(t.astype(jnp.float32), position.astype(jnp.float32)))
+    frame = online.Frame(t.astype(jnp.float32), position.astype(jnp.float32), rotation.astype(jnp.float32))
+    state, out = online.step(params, state, frame)
     valid = (out.flags & online.NO_ESTIMATE) == 0
     return state, out.times, out.mean[:, :3], valid
 
@@ -444,7 +449,7 @@ def _svr_init(params, world: World):
     return WindowState(jnp.zeros(w), jnp.zeros((w, 3)), jnp.zeros(w))
 
 
-def _svr_step(params, state: WindowState, t, position, horizon: int):
+def _svr_step(params, state: WindowState, t, position, rotation, horizon: int):
     """Kim et al.'s SVR as ``jaxnae.svr`` predicts offline: from the measured position and the causal
     15-frame fit's velocity, RK4 of g + SVR(v), one step per frame (``jaxnae.flight.lookahead``)."""
     from functools import partial
@@ -472,7 +477,7 @@ def _ekf_init(params, world: World):
     return EKFStreamState(jnp.zeros(6), jnp.zeros((6, 6)), jnp.zeros(()), jnp.zeros((), jnp.int32))
 
 
-def _ekf_step(params, state: EKFStreamState, t, position, horizon: int):
+def _ekf_step(params, state: EKFStreamState, t, position, rotation, horizon: int):
     """The drag EKF as ``jaxnae.ekf`` filters offline (prior at the first frame, true dt after), then the
     filtered mean propagated under g - c|v|v, one RK4 step per frame (``jaxnae.flight.lookahead``)."""
     from functools import partial
@@ -489,7 +494,7 @@ def _ekf_step(params, state: EKFStreamState, t, position, horizon: int):
     return EKFStreamState(belief.mean, belief.cov, t, state.count + 1), times, points, jnp.array(True)
 
 
-PREDICTORS = ("oracle", "newton", "nae", "nae_df", "svr", "ekf")
+PREDICTORS = ("oracle", "newton", "nae", "nae_df", "nae_orientation", "svr", "ekf")
 
 
 def _checkpoint_path(name: str, checkpoint: str | None) -> str:
@@ -504,7 +509,8 @@ def predictor(name: str, horizon: int = CatchConfig().horizon, offset=(0.0, 0.0,
               checkpoint: str | None = None) -> Predictor:
     """A loop predictor by name. ``oracle``: the world's true contact-free future, plus ``offset`` (3,) m
     (dataset frame; a deliberately wrong oracle for tests). ``newton``: last two frames, gravity only.
-    ``nae`` / ``nae_df``: ``jaxnae.online`` with a checkpoint (default ``checkpoints/<name>/Banana.npz``).
+    ``nae`` / ``nae_df`` / ``nae_orientation``: ``jaxnae.online`` with a checkpoint of that evaluation method
+    (``jaxnae.evaluate.LEARNED``; default ``checkpoints/<name>/Banana.npz``).
     ``svr`` / ``ekf``: the fitted baselines (``jaxnae.svr`` / ``jaxnae.ekf``, a ``jaxnae.fitted`` file, default
     ``checkpoints/<name>/Banana.npz``), streamed one frame at a time."""
     from functools import partial
@@ -513,13 +519,10 @@ def predictor(name: str, horizon: int = CatchConfig().horizon, offset=(0.0, 0.0,
         return Predictor(name, jnp.asarray(offset, jnp.float32), _oracle_init, partial(_oracle_step, horizon=horizon))
     if name == "newton":
         return Predictor(name, None, _newton_init, partial(_newton_step, horizon=horizon))
-    if name in ("nae", "nae_df"):
-        from jaxnae import online, train
+    if name in ("nae", "nae_df", "nae_orientation"):
+        from jaxnae import evaluate, online
 
-        path = _checkpoint_path(name, checkpoint)
-        params, mconfig, _ = train.load_params(path)
-        if mconfig.model != name:
-            raise ValueError(f"predictor {name}: checkpoint {path} holds a {mconfig.model!r} model")
+        params, mconfig, _ = evaluate.load_learned(name, _checkpoint_path(name, checkpoint))
         config = online.OnlineConfig(model=mconfig, horizon=horizon)
         return Predictor(name, (params, config), _learned_init, partial(_learned_step, horizon=horizon))
     if name in ("svr", "ekf"):
@@ -540,6 +543,7 @@ class Carry(NamedTuple):
     pred: Any  # predictor state
     obs_t: jax.Array  # (Lp+1,) s, mocap frames in flight (oldest first)
     obs_p: jax.Array  # (Lp+1, 3) m, dataset frame
+    obs_r: jax.Array  # (Lp+1, 3, 3) orientation, world-from-body, dataset frame
     obs_ok: jax.Array  # (Lp+1,) bool
     seen: jax.Array  # () frames given to the predictor
     cmd: jax.Array  # (Lc+1, 6) rad/s, commands in flight (oldest first)
@@ -565,6 +569,19 @@ class Record(NamedTuple):
     qpos: jax.Array  # (13,) object free joint, then the arm's joints (for rendering)
 
 
+def mocap_rotation(quat, rot_noise):
+    """(3, 3) the orientation the mocap reports, world-from-body in the dataset frame (y up), of the free
+    joint's MuJoCo quaternion ``quat`` (4,) (w, x, y, z; z-up world) turned by the noise rotation vector
+    ``rot_noise`` (3,) rad in the body frame: the rotation of ``sims.throws.to_dataset`` and its noise."""
+    from jaxnae import data
+
+    r_mj = data.rotation_matrices(quat[jnp.array([1, 2, 3, 0])], jnp)
+    angle = jnp.linalg.norm(rot_noise)
+    half_sinc = 0.5 * jnp.sinc(angle / (2 * jnp.pi))  # sin(angle / 2) / angle, smooth at 0
+    noise = data.rotation_matrices(jnp.concatenate([rot_noise * half_sinc, jnp.cos(0.5 * angle)[None]]), jnp)
+    return jnp.asarray(C_DATA, quat.dtype) @ r_mj @ noise
+
+
 def frame_step(scene_arrays, predictor_fns, pparams, world: World, carry: Carry, k) -> tuple:
     """One 120 Hz frame of the whole loop for one world (see the module docstring): (carry, Record)."""
     model, config, arm, axis_tar = scene_arrays
@@ -576,9 +593,10 @@ def frame_step(scene_arrays, predictor_fns, pparams, world: World, carry: Carry,
     mocap = jnp.asarray(C_DATA, dt_) @ d.qpos[:3] + world.noise[k]
     obs_t = jnp.concatenate([carry.obs_t[1:], t_now[None].astype(dt_)])
     obs_p = jnp.concatenate([carry.obs_p[1:], mocap[None]])
+    obs_r = jnp.concatenate([carry.obs_r[1:], mocap_rotation(d.qpos[3:7], world.rot_noise[k])[None]])
     obs_ok = jnp.concatenate([carry.obs_ok[1:], jnp.array([True])])
-    t_obs, p_obs, ok = obs_t[0], obs_p[0], obs_ok[0]
-    new_state, times, points, valid = p_step(pparams, carry.pred, t_obs, p_obs)
+    t_obs, p_obs, r_obs, ok = obs_t[0], obs_p[0], obs_r[0], obs_ok[0]
+    new_state, times, points, valid = p_step(pparams, carry.pred, t_obs, p_obs, r_obs)
     pred = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new_state, carry.pred)
     seen = carry.seen + ok.astype(jnp.int32)
     valid = valid & ok & (seen >= config.min_frames)
@@ -613,7 +631,7 @@ def frame_step(scene_arrays, predictor_fns, pparams, world: World, carry: Carry,
     d = physics_frame(model, world.aero, d, cmd[0])
     centre, axis = ur5.basket_pose(d.qpos[7:13], arm)
     rec = Record(d.qpos[:3], d.qvel[:3], centre, axis, target, have, latched, d.qpos)
-    return (Carry(d, pred, obs_t, obs_p, obs_ok, seen, cmd, target, target_time, target_axis, target_velocity,
+    return (Carry(d, pred, obs_t, obs_p, obs_r, obs_ok, seen, cmd, target, target_time, target_axis, target_velocity,
                   have, latched, q_ik), rec)
 
 
@@ -646,17 +664,24 @@ def in_cup(obj, centre, axis, arm: ur5.ArmConfig):
     return (radial < arm.basket_radius) & (axial > -half - 0.02) & (axial < half + 0.03)
 
 
+def initial_carry(config: CatchConfig, d: mjx.Data, pred_state, axis_tar, q_home) -> Carry:
+    """The loop's carry at release: MJX data d, the predictor's initial state, no mocap frame in flight
+    (``config.perception_latency`` + 1 slots), no command, no target; axis_tar (3,) the basket's fixed
+    opening, q_home (6,) rad the arm's joints (the IK's first warm start)."""
+    lp, lc = config.perception_latency, config.control_latency
+    return Carry(d, pred_state, jnp.zeros(lp + 1), jnp.zeros((lp + 1, 3)),
+                 jnp.broadcast_to(jnp.eye(3), (lp + 1, 3, 3)), jnp.zeros(lp + 1, bool), jnp.zeros((), jnp.int32), jnp.zeros((lc + 1, 6)),
+                 jnp.asarray(config.aim_centre, jnp.float32), jnp.zeros(()), axis_tar, jnp.zeros(3),
+                 jnp.array(False), jnp.array(False), q_home)
+
+
 def episode(scene_arrays, predictor_fns, pparams, world: World, q_home, params, ranges) -> Record:
     """One world from release to ``config.frames`` frames: Record with a leading frame axis (F, ...).
     params, ranges: nominal AeroParams and Ranges (to redo the world's ``randomize`` on the catch model)."""
     model, config, arm, axis_tar = scene_arrays
     p_init, _ = predictor_fns
     model, d = world_data(model, world, q_home, params, ranges)
-    lp, lc = config.perception_latency, config.control_latency
-    carry = Carry(d, p_init(pparams, world), jnp.zeros(lp + 1), jnp.zeros((lp + 1, 3)),
-                  jnp.zeros(lp + 1, bool), jnp.zeros((), jnp.int32), jnp.zeros((lc + 1, 6)),
-                  jnp.asarray(config.aim_centre, jnp.float32), jnp.zeros(()), axis_tar, jnp.zeros(3),
-                  jnp.array(False), jnp.array(False), q_home)
+    carry = initial_carry(config, d, p_init(pparams, world), axis_tar, q_home)
     scene_arrays = (model, config, arm, axis_tar)
     _, rec = jax.lax.scan(lambda c, k: frame_step(scene_arrays, predictor_fns, pparams, world, c, k),
                           carry, jnp.arange(config.frames))

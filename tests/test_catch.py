@@ -4,6 +4,7 @@ succeed, a deliberately wrong predictor fails, with the failure named.
 One compiled batch of three worlds serves the loop tests (MJX compiles slowly on CPU): two with the
 true future, one with the true future shifted by 25 cm (more than the basket's 10 cm radius)."""
 import json
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -284,8 +285,9 @@ def test_fitted_predictor_streams_like_the_offline_baseline(name):
         state, times, points, valid = pred.step(pred.params, state, *frame)
         return state, (times, points, valid)
 
+    still = jnp.broadcast_to(jnp.eye(3), (n, 3, 3))  # orientation: these predictors do not read it
     _, (times, points, valid) = jax.jit(lambda f: jax.lax.scan(stream, pred.init(pred.params, None), f))(
-        (t32, jnp.asarray(pos)))
+        (t32, jnp.asarray(pos), still))
     times, points = np.asarray(times), np.asarray(points)
     assert points.shape == (n, horizon, 3) and np.all(np.asarray(valid)) and np.all(np.isfinite(points))
     np.testing.assert_allclose(times, t[:, None] + np.arange(1, horizon + 1) / 120.0, atol=1e-5)
@@ -373,3 +375,91 @@ def test_cli_keeps_the_part_of_a_run_that_was_stopped(tmp_path, monkeypatch):
     assert got["newton"]["success_rate"] == pytest.approx(np.mean(done == catch.SUCCESS))
     assert sum(got["newton"]["failures"].values()) == 16 - np.sum(done == catch.SUCCESS)
     assert not list(tmp_path.glob(".tmp-*"))  # the atomic write left no temporary file
+
+
+def test_mocap_rotation_against_the_dataset_writer():
+    """``mocap_rotation`` (jax matrices) == the orientation ``sims.throws`` writes to its files (numpy
+    quaternions, MuJoCo C's frame quaternion), noise included, for random orientations and noise; the noise
+    turned the other way (or in the world frame) does not match."""
+    from jaxnae import data
+
+    rng = np.random.default_rng(np.random.SeedSequence().entropy)
+    quat = rng.normal(size=(16, 4))
+    quat /= np.linalg.norm(quat, axis=-1, keepdims=True)
+    noise = rng.normal(scale=0.2, size=(16, 3))
+    qpos = np.concatenate([rng.normal(size=(16, 3)), quat], 1)
+    _, q_data = throws.to_dataset(qpos)
+    reference = data.rotation_matrices(throws._quat_mul(q_data, throws._rotvec_quat(noise))[:, [1, 2, 3, 0]])
+    with jax.enable_x64(True):
+        got, wrong = (np.asarray(jax.vmap(catch.mocap_rotation)(jnp.asarray(quat), jnp.asarray(n)))
+                      for n in (noise, -noise))
+        zero = np.asarray(catch.mocap_rotation(jnp.asarray(quat[0]), jnp.zeros(3, jnp.float64)))
+    assert got.dtype == np.float64
+    np.testing.assert_allclose(got, reference, atol=1e-12)
+    assert np.min(np.max(np.abs(wrong - reference), axis=(1, 2))) > 1e-3
+    noise_free = data.rotation_matrices(q_data[:, [1, 2, 3, 0]])
+    world_noise = data.rotation_matrices(throws._rotvec_quat(noise)[:, [1, 2, 3, 0]]) @ noise_free
+    assert np.min(np.max(np.abs(world_noise - reference), axis=(1, 2))) > 1e-3
+    np.testing.assert_allclose(zero, noise_free[0], atol=1e-12)
+
+
+class _Probe(NamedTuple):
+    rotation: jax.Array  # (frames, 3, 3) what the predictor was given, in order
+    t: jax.Array  # (frames,) s
+    count: jax.Array  # () frames given
+
+
+def test_the_loop_gives_the_predictor_the_mocap_orientation_after_the_perception_latency():
+    """A probe predictor in the real loop records what it is given: frame j's stamp and the orientation of the
+    object after j frames of physics, with frame j's rotation noise, one perception latency later."""
+    from jaxnae import data
+
+    frames = 5
+    config = catch.CatchConfig()
+    scene = catch.build("banana", config)
+    profile = throws.Profile(*(jnp.asarray(x, jnp.float32) for x in scene.profile))
+    ranges = throws.Ranges(*(jnp.asarray(x, jnp.float32) for x in scene.ranges))
+    world = catch.make_world((scene.flight_model, scene.aero, profile, ranges, config),
+                             throws.world_keys(0, 0, 1)[0])
+    assert float(jnp.std(world.rot_noise)) > 0.1 * float(ranges.quat_noise)
+
+    def probe_step(params, state, t, position, rotation):
+        state = _Probe(state.rotation.at[state.count].set(rotation), state.t.at[state.count].set(t),
+                       state.count + 1)
+        return state, jnp.zeros(config.horizon), jnp.zeros((config.horizon, 3)), jnp.array(False)
+
+    axis_tar = jnp.asarray(catch.basket_axis(config), jnp.float32)
+    q_home = jnp.asarray(scene.q_home, jnp.float32)
+    model, d = catch.world_data(scene.model, world, q_home, scene.aero, ranges)
+    probe = _Probe(jnp.zeros((frames, 3, 3)), jnp.zeros(frames), jnp.zeros((), jnp.int32))
+    carry = catch.initial_carry(config, d, probe, axis_tar, q_home)
+    fns = (None, probe_step)
+
+    @jax.jit
+    def run(carry):
+        scene_arrays = (model, config, scene.arm, axis_tar)
+        return jax.lax.scan(lambda c, k: catch.frame_step(scene_arrays, fns, None, world, c, k),
+                            carry, jnp.arange(frames + config.perception_latency))
+
+    carry, rec = run(carry)
+    got = carry.pred
+    assert int(got.count) == frames
+    qpos = np.concatenate([np.asarray(world.qpos0)[None], np.asarray(rec.qpos)[:frames - 1, :7]]).astype(np.float64)
+    _, q_data = throws.to_dataset(qpos)
+    noise = np.asarray(world.rot_noise[:frames], np.float64)
+    reference = data.rotation_matrices(throws._quat_mul(q_data, throws._rotvec_quat(noise))[:, [1, 2, 3, 0]])
+    np.testing.assert_allclose(np.asarray(got.rotation), reference, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(got.t), np.arange(frames) / catch.FRAME_HZ, atol=1e-6)
+    assert np.max(np.abs(reference[1:] - reference[:-1])) > 1e-3  # it tumbles: a frame off would not match
+
+
+def test_learned_predictors_refuse_a_checkpoint_of_another_kind():
+    import os
+
+    root = os.path.join(os.path.dirname(__file__), "..", "checkpoints")
+    with pytest.raises(ValueError, match="orientation"):
+        catch.predictor("nae", checkpoint=os.path.join(root, "nae_orientation", "Banana.npz"))
+    with pytest.raises(ValueError, match="orientation"):
+        catch.predictor("nae_orientation", checkpoint=os.path.join(root, "nae", "Banana.npz"))
+    pred = catch.predictor("nae_orientation")
+    assert pred.params[1].model.orientation_input
