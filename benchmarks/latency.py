@@ -1,6 +1,7 @@
 """Latency of the online predictor: ``python -m benchmarks.latency --json OUT.json [--quick] [--device cpu|gpu]``.
 
-Rows (``OUT.json["rows"]``), each ``{"impl", "model", "device", "batch", "horizon_steps", "p50_ms", "p90_ms",
+Rows (``OUT.json["rows"]``) per model of ``--models`` (evaluation methods: ``nae``, ``nae_df`` by default;
+``nae_orientation`` streams frames with a rotation), each ``{"impl", "model", "device", "batch", "horizon_steps", "p50_ms", "p90_ms",
 "p99_ms"}`` plus ``"part"`` and ``"calls"``:
 
 - ``jaxnae``, part ``step``: one :func:`jaxnae.online.step` (fuse a frame, 120-step look-ahead, interception;
@@ -41,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnae import atomic, online, predictors, states, train
+from jaxnae import atomic, data, evaluate, online, predictors, states, train
 
 HORIZON = 120
 DT = 1.0 / 120.0
@@ -57,6 +58,14 @@ def throw(n: int = 100, seed: int = 0):
     e = np.exp(-k * t)[:, None]
     p = p0 + (v0 - g / k) * (1 - e) / k + g / k * t[:, None] + rng.normal(scale=1e-3, size=(n, 3))
     return t.astype(np.float32), p.astype(np.float32)
+
+
+def tumbling(n: int = 100, rate: float = 10.0):
+    """Orientations [n, 3, 3] (float32) of a body turning at ``rate`` rad/s about a fixed tilted axis."""
+    axis = np.array([1.0, 2.0, 0.5]) / np.linalg.norm([1.0, 2.0, 0.5])
+    half = 0.5 * rate * DT * np.arange(n)
+    return data.rotation_matrices(np.concatenate([np.sin(half)[:, None] * axis, np.cos(half)[:, None]], 1)
+                                  ).astype(np.float32)
 
 
 def percentiles(seconds) -> dict:
@@ -105,17 +114,19 @@ def jax_rows(model: str, batch: int, device: str, warmup: int, calls: int, budge
     cfg = online.OnlineConfig(model=mconfig, horizon=HORIZON)
     t, p = throw()
     n = len(t)
+    r = tumbling(n) if mconfig.orientation_input else [None] * n
     if batch == 1:
         state = jax.device_put(online.init(params, cfg), dev)
         step, roll = jax.jit(online.step), jax.jit(online.predict)
-        frames = [online.Frame(t[i], p[i]) for i in range(n)]
+        frames = [online.Frame(t[i], p[i], r[i]) for i in range(n)]
     else:
         state = jax.device_put(online.init(params, cfg, batch=batch), dev)
         step = jax.jit(jax.vmap(online.step, in_axes=(None, 0, 0)))
         roll = jax.jit(jax.vmap(online.predict, in_axes=(None, 0)))
         offsets = np.random.default_rng(1).uniform(-0.5, 0.5, (batch, 3)).astype(np.float32)
         offsets[:, 1] = 0  # objects thrown side by side
-        frames = [online.Frame(np.full(batch, t[i]), p[i] + offsets) for i in range(n)]
+        frames = [online.Frame(np.full(batch, t[i]), p[i] + offsets,
+                               None if r[i] is None else np.broadcast_to(r[i], (batch, 3, 3))) for i in range(n)]
     box = {"state": state}
 
     def call_step(i):  # the throw repeats; its restart is a RESET frame, the same work (the step is branchless)
@@ -287,13 +298,14 @@ def floor_rows(model: str, batch: int, device: str, machine: dict) -> list:
     params, _, _ = train.load_params(os.path.join(CHECKPOINTS, model, "Banana.npz"))
     inner = predictors.inner_nae(params)
     lstm_w = sum(c.weight.size + c.bias.size for c in inner.lstm.layers)
-    head = params.noise_head.weight.size + params.noise_head.bias.size if model == "nae_df" else 0
+    is_df = evaluate.LEARNED[model][0] == "nae_df"
+    head = params.noise_head.weight.size + params.noise_head.bias.size if is_df else 0
     per_step_w = lstm_w + inner.decoder.weight.size + inner.decoder.bias.size + head
     bytes_ = 4 * (HORIZON * per_step_w + inner.encoder.weight.size)
     width = inner.decoder.weight.shape[0]
     lstm_flops = sum(2 * c.weight.size + 10 * 4 * width for c in inner.lstm.layers)  # matvec + gates
     # Kalman step (9-d state, 3-d acceleration measurement): A P Aᵀ, the Joseph form, the gain: ~6.5 kFLOP
-    kalman = 6500 if model == "nae_df" else 0
+    kalman = 6500 if is_df else 0
     flops = batch * HORIZON * (lstm_flops + 2 * inner.decoder.weight.size + 2 * head + kalman)
     t_fl = flops / (machine["peak_GFLOPs"] * 1e9)
     rows = []
@@ -341,6 +353,8 @@ def main(argv=None) -> int:
     ap.add_argument("--budget", type=float, default=None, help="seconds of timing per row at most (default 30)")
     ap.add_argument("--warmup", type=int, default=None, help="untimed calls per row first (default 50, --quick 10)")
     ap.add_argument("--repeat", type=int, default=1, help="repeat each timing; report the median of each percentile")
+    ap.add_argument("--models", nargs="+", default=["nae", "nae_df"], choices=tuple(evaluate.LEARNED),
+                    help="learned methods to time (their checkpoints/<method>/Banana.npz)")
     ap.add_argument("--no-torch", action="store_true")
     ap.add_argument("--torch-threads", type=int, default=1,
                     help="CPU threads for torch (default 1: on the shared 2-core machine 2 threads ran 15x slower)")
@@ -369,7 +383,7 @@ def main(argv=None) -> int:
         return result
 
     for batch in batches:
-        for model in ("nae", "nae_df"):
+        for model in args.models:
             rows += jax_rows(model, batch, device, warmup, calls, budget, rollout=not args.quick or batch == 1)
             rows += floor_rows(model, batch, device, meta["machine_measured"])
             print(json.dumps(rows[-4:]), flush=True)

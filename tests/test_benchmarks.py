@@ -104,6 +104,10 @@ def test_latency_keeps_the_rows_measured_before_a_stop(tmp_path, monkeypatch):
     latency.main(args)
     done = json.loads(out.read_text())
     assert done["complete"] is True and [r["model"] for r in done["rows"]] == ["nae", "nae_df"]
+    latency.main(args + ["--models", "nae_orientation", "nae"])
+    assert [r["model"] for r in json.loads(out.read_text())["rows"]] == ["nae_orientation", "nae"]
+    with pytest.raises(SystemExit):
+        latency.main(args + ["--models", "newton"])  # not a learned method
 
 
 def test_start_state_rows_on_smooth_flights(synthetic_root, tmp_path):
