@@ -5,7 +5,7 @@ frames 0..k and predicts the position at the time of the last frame. Methods (``
 (last two frames, the paper's), ``newton_ls`` (least squares over 5 frames), ``svr`` (:mod:`jaxnae.svr`, Kim et
 al.), ``ekf`` (:mod:`jaxnae.ekf`, gravity + quadratic drag), ``nae``, ``nae_df`` (the shipped checkpoints) and
 ``nae_orientation`` (NAE whose encoder also reads each observed frame's orientation, ``--orientation-input``;
-it cannot stream or catch, so it is a method of its own, not a replacement of ``nae``). The fitted and learned
+not the paper's model, so a method of its own beside ``nae``). The fitted and learned
 ones are per object (``<checkpoints>/<method>/<Object>.npz``; a missing svr/ekf file is
 fitted on the fly, :mod:`jaxnae.fitted`). Writes
 
