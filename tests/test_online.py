@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import parabola
+from conftest import REAL_DATA, parabola
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -378,3 +378,32 @@ def test_stdin_cli_with_quaternions():
     np.testing.assert_allclose([r["state"] for r in frames], np.asarray(outs.state), atol=2e-5)
     hits = np.asarray(outs.crossing.hit)
     assert [r["intercept"]["hit"] for r in frames] == hits.tolist()
+
+
+@pytest.mark.skipif(not os.path.isdir(REAL_DATA), reason="the real dataset is not at ../shared/data")
+def test_shipped_orientation_model_on_a_real_throw_with_flips_matches_the_evaluation():
+    """The shipped Green orientation NAE, streamed over a real Green throw whose mocap flips its orientation
+    (raw quaternions in), predicts the goal as the evaluation does (``data.pad`` holds the flips, the batch
+    predictor reads them): within 0.5 mm at every k (float32). Streaming without the hold does not."""
+    import dataclasses
+
+    from jaxnae import evaluate
+
+    raw = data.load_file(os.path.join(REAL_DATA, "trimmed_Green_139", "trimmed_Green_31.npz"))
+    rotation = data.rotation_matrices(raw.quaternion)
+    assert data.hold_orientation_flips(rotation)[1] >= 20  # frames held: a throw with many flips
+    path = os.path.join(os.path.dirname(__file__), "..", "checkpoints", "nae_orientation", "Green.npz")
+    params, mconf, _ = evaluate.load_learned("nae_orientation", path)
+    goal = predictors.batch_goal_predictions(predictors.learned("nae_orientation", params, mconf), data.pad([raw]))[0]
+    t = jnp.asarray(raw.t - raw.t[0], jnp.float32)
+    frames = online.Frame(t, jnp.asarray(raw.position, jnp.float32), jnp.asarray(rotation, jnp.float32))
+    cfg = online.OnlineConfig(model=mconf, horizon=len(raw.t))
+    rows = ~np.isnan(goal[:, 0])
+
+    def goal_error(config):
+        _, outs = jax.jit(online.run_stream)(params, online.init(params, config), frames)
+        streamed = np.asarray(jax.vmap(online.predicted_position_at, in_axes=(0, None))(outs, t[-1]))
+        return np.max(np.abs(streamed[rows] - goal[rows]), axis=1)
+
+    assert goal_error(cfg).max() < 5e-4
+    assert goal_error(dataclasses.replace(cfg, max_orientation_hold=0)).max() > 5e-2  # 23 cm measured
