@@ -1,8 +1,8 @@
 """Latency of the online predictor: ``python -m benchmarks.latency --json OUT.json [--quick] [--device cpu|gpu]``.
 
 Rows (``OUT.json["rows"]``) per model of ``--models`` (evaluation methods: ``nae``, ``nae_df`` by default;
-``nae_orientation`` streams frames with a rotation), each ``{"impl", "model", "device", "batch", "horizon_steps", "p50_ms", "p90_ms",
-"p99_ms"}`` plus ``"part"`` and ``"calls"``:
+``nae_orientation`` streams frames with a rotation), each ``{"impl", "model", "device", "batch",
+"horizon_steps", "p50_ms", "p90_ms", "p99_ms"}`` plus ``"part"`` and ``"calls"``:
 
 - ``jaxnae``, part ``step``: one :func:`jaxnae.online.step` (fuse a frame, 120-step look-ahead, interception;
   for NAE-DF also the look-ahead's covariance), ``vmap``-ed over ``batch`` objects (batch 1 unbatched, as a

@@ -30,7 +30,7 @@ The stream never raises and never outputs NaN. Every output carries ``flags``, a
     ACCEPTED     the frame was fused
     NOT_FINITE   NaN/inf in the time stamp or position (or, for a model that reads it, the rotation): ignored
     IMPLAUSIBLE  |position| > max_abs_position, |t| > max_abs_time, a rotation that is not one (|RᵀR - I| >
-                 0.01; read only by a model that reads it), or a jump from the last accepted frame
+                 0.01 or det R < 0; read only by a model that reads it), or a jump from the last accepted frame
                  faster than max_speed: ignored (``max_rejects`` such jumps in a row start a new throw instead)
     MILLIMETRES  |position| is implausible in metres but plausible in millimetres (set with IMPLAUSIBLE);
                  the CLI refuses such a stream at its start, :func:`check_units` does for arrays
@@ -263,7 +263,8 @@ def step(params, state: OnlineState, frame: Frame) -> tuple[OnlineState, Output]
         r = jnp.asarray(frame.rotation, state.t.dtype)
         finite = finite & jnp.all(jnp.isfinite(r))
         r = jnp.where(finite, r, jnp.eye(3, dtype=r.dtype))
-        not_rotation = jnp.max(jnp.abs(r.T @ r - jnp.eye(3, dtype=r.dtype))) > MAX_ROTATION_ERROR
+        not_rotation = (jnp.max(jnp.abs(r.T @ r - jnp.eye(3, dtype=r.dtype))) > MAX_ROTATION_ERROR) | \
+            (jnp.linalg.det(r) < 0)  # a reflection (a left-handed frame) is orthogonal but no rotation
     else:
         r = state.rotation
     t = jnp.where(finite, t, 0.0)

@@ -323,7 +323,8 @@ def test_stream_with_orientation_equals_offline_predictor_float64(kind):
 
 def test_orientation_frames_checked():
     """A model that reads the orientation needs a rotation in every frame; a NaN one is NOT_FINITE, a matrix
-    that is not a rotation IMPLAUSIBLE (both ignored); a position-only model ignores the rotation altogether."""
+    that is not a rotation (scaled, sheared, a reflection) IMPLAUSIBLE (both ignored); a position-only model
+    ignores the rotation altogether."""
     params, config = _small_model("nae", orientation=True, dtype=jnp.float32)
     cfg = online.OnlineConfig(model=config, horizon=5)
     t, p = _throw(n=6, drop=())
@@ -335,7 +336,7 @@ def test_orientation_frames_checked():
     state, out = step(params, state, online.Frame(jnp.float32(t[0]), jnp.asarray(p[0]), jnp.asarray(r[0])))
     assert out.flags & online.ACCEPTED
     for bad, flag in [(np.full((3, 3), np.nan), online.NOT_FINITE), (1.1 * r[1], online.IMPLAUSIBLE),
-                      (r[1] + 0.05 * np.eye(3), online.IMPLAUSIBLE)]:
+                      (r[1] + 0.05 * np.eye(3), online.IMPLAUSIBLE), (-r[1], online.IMPLAUSIBLE)]:
         frame = online.Frame(jnp.float32(t[1]), jnp.asarray(p[1]), jnp.asarray(bad, jnp.float32))
         new, out = step(params, state, frame)
         assert out.flags & flag and not out.flags & online.ACCEPTED
