@@ -3,8 +3,8 @@
 One world = one throw of one object at a UR5 (``sims.ur5``) holding a 10 cm basket, both in one MJX model.
 Every 120 Hz frame (``frame_step``, jitted, vmapped over worlds):
 
-    mocap frame (object position + noise, dataset frame y up) --perception latency-->
-    online predictor (oracle / newton / nae / nae_df / svr / ekf)  --> predicted positions [H, 3]
+    mocap frame (object position + noise, orientation + noise, dataset frame y up) --perception latency-->
+    online predictor (oracle / newton / nae / nae_df / nae_orientation / svr / ekf)  --> predicted positions [H, 3]
     interception: where the prediction comes down through the catch plane (``jaxnae.intercept``), if that
       point lies in the reachable disc and is still ahead in time; re-targeted every frame until the
       object is ``latch_lead`` s from it, then held
