@@ -670,7 +670,8 @@ def initial_carry(config: CatchConfig, d: mjx.Data, pred_state, axis_tar, q_home
     opening, q_home (6,) rad the arm's joints (the IK's first warm start)."""
     lp, lc = config.perception_latency, config.control_latency
     return Carry(d, pred_state, jnp.zeros(lp + 1), jnp.zeros((lp + 1, 3)),
-                 jnp.broadcast_to(jnp.eye(3), (lp + 1, 3, 3)), jnp.zeros(lp + 1, bool), jnp.zeros((), jnp.int32), jnp.zeros((lc + 1, 6)),
+                 jnp.broadcast_to(jnp.eye(3), (lp + 1, 3, 3)), jnp.zeros(lp + 1, bool), jnp.zeros((), jnp.int32),
+                 jnp.zeros((lc + 1, 6)),
                  jnp.asarray(config.aim_centre, jnp.float32), jnp.zeros(()), axis_tar, jnp.zeros(3),
                  jnp.array(False), jnp.array(False), q_home)
 
