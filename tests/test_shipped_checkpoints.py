@@ -36,5 +36,5 @@ def test_the_simulation_trained_files_are_of_their_folders_kind(method):
     """``checkpoints/sim/<method>/Banana.npz`` (trained on simulated banana throws; docs/catching.md, "In-domain
     predictors on the limited arm") load as that method, not as another kind of model."""
     path = os.path.join(evaluate.DEFAULT_CHECKPOINTS, "sim", method, "Banana.npz")
-    _, mconf, meta = evaluate.load_learned(method, path)  # ValueError for a file of another kind
+    _, _, meta = evaluate.load_learned(method, path)  # ValueError for a file of another kind
     assert meta["n_train"] == 1080  # the train split of the 1,200 simulated throws (sims.throws --seed 5)
