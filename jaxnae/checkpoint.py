@@ -52,15 +52,17 @@ def _read(path: str, names=None) -> tuple[dict, dict]:
     return arrays, meta
 
 
-def compact(src: str, dst: str, dtype=np.float16) -> None:
+def compact(src: str, dst: str, dtype=np.float16, meta_update: dict | None = None) -> None:
     """Rewrite checkpoint ``src`` as ``dst`` with its weight matrices (floating, 2-d or more) stored as ``dtype``;
     vectors (normalisation statistics in metres and m/s, biases, noise scales) stay as they are. Loads back as
-    float32.
+    float32. ``meta_update``: keys added to (or replacing those of) the metadata, e.g. a ``data_source`` that a
+    file written before it was recorded lacks.
 
     The shipped checkpoints are stored this way: the matrices are almost all of the bytes, and a float16
     normalisation mean would move positions by up to a millimetre, a tenth of the Leading Time's 1 cm ball.
     """
     stored, meta = _read(src)
+    meta.update(meta_update or {})
     meta["stored_dtype"] = np.dtype(dtype).name + " (matrices)"
     _write(dst, stored, meta, dtype, min_ndim=2)
 

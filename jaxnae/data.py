@@ -20,6 +20,7 @@ common length with a mask, time in seconds since each throw's first frame. Nothi
 from __future__ import annotations
 
 import glob
+import json
 import os
 import re
 from collections.abc import Sequence
@@ -163,6 +164,28 @@ def object_files(root: str, object_name: str) -> list:
         raise DataError(f"{root}: no folder 'trimmed_{object_name}_<N>' (objects here: {available_objects(root)})")
     files = [f for folder in folders for f in glob.glob(os.path.join(folder, "*.npz"))]
     return sorted(files, key=lambda f: (_file_number(f), f))
+
+
+def throw_source(root: str, object_name: str) -> list:
+    """Where an object's throws under ``root`` come from, as a checkpoint records it (``data_source``): ``[]`` for
+    recorded throws (the paper's), else for each simulated folder (one holding the ``_sim.json`` that
+    ``sims.throws`` writes) its name, seed and count.
+
+    A throw's name (its file stem) identifies it only within one source: simulated folders reuse the recorded
+    files' pattern ``trimmed_<Object>_<i>``, so a file trained on simulated throws shares names with real ones.
+    """
+    out = []
+    for folder in sorted(glob.glob(os.path.join(root, f"trimmed_{object_name}_*"))):
+        path = os.path.join(folder, "_sim.json")
+        if not os.path.exists(path):
+            continue
+        try:
+            with open(path) as f:
+                sim = json.load(f)
+            out.append({"folder": os.path.basename(folder), "seed": sim["seed"], "n": sim["n"]})
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise DataError(f"{path}: not a simulated folder's record ({type(exc).__name__}: {exc})") from exc
+    return out
 
 
 def available_objects(root: str) -> list:

@@ -66,9 +66,10 @@ def checkpoint_path(root: str, model: str, object_name: str) -> str:
 
 def load_predictor(method: str, object_name: str, checkpoints: str, root: str | None = None,
                    skip_bad: bool = False):
-    """(Predictor, names of the throws it was trained on) for ``method`` on ``object_name``.
+    """(Predictor, names of the throws under ``root`` it was trained on) for ``method`` on ``object_name``.
 
-    ``root`` (the dataset) is needed only to fit a fitted baseline that has no saved file.
+    ``root`` (the dataset) is needed to fit a fitted baseline that has no saved file; without it the names are
+    all those the file records (see :func:`trained_names`).
     """
     if method == "newton":
         return predictors.newton(2), set()
@@ -78,12 +79,27 @@ def load_predictor(method: str, object_name: str, checkpoints: str, root: str | 
         path = fitted.path_of(checkpoints, method, object_name)
         if root is None and not os.path.exists(path):
             raise FileNotFoundError(f"no fitted {method} for {object_name}: {path} (and no data to fit it on)")
-        return fitted.load_or_fit(method, object_name, checkpoints, root, skip_bad)
-    path = checkpoint_path(checkpoints, method, object_name)
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"no checkpoint for {method} on {object_name}: {path}")
-    params, mconf, meta = load_learned(method, path)
-    return predictors.learned(method, params, mconf), set(meta.get("train_names", []))
+        predictor, meta = fitted.load_or_fit(method, object_name, checkpoints, root, skip_bad)
+    else:
+        path = checkpoint_path(checkpoints, method, object_name)
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"no checkpoint for {method} on {object_name}: {path}")
+        params, mconf, meta = load_learned(method, path)
+        predictor = predictors.learned(method, params, mconf)
+    return predictor, trained_names(meta, object_name, root)
+
+
+def trained_names(meta: dict, object_name: str, root: str | None = None) -> set:
+    """The throws a checkpoint was trained on (``meta``'s ``train_names``) that are throws under ``root``: all of
+    them if it was trained on throws of the same source as ``root``'s ``object_name`` throws
+    (:func:`jaxnae.data.throw_source`; a file without ``data_source`` was trained on recorded throws), none
+    otherwise, since names repeat across sources (a file trained on simulated throws leaves out no real throw).
+    Without ``root``, all of them."""
+    names = set(meta.get("train_names", []))
+    if root is None:
+        return names
+    recorded = meta.get("data_source", {}).get(object_name, [])
+    return names if recorded == data.throw_source(root, object_name) else set()
 
 
 def load_learned(method: str, path: str):

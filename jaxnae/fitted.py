@@ -34,7 +34,8 @@ def fit_object(method: str, root: str, object_name: str, seed: int = 0, skip_bad
     start = time.perf_counter()
     params, report = module.fit(dataset.trajectories)
     meta = {"kind": method, "object": object_name, "split": "train", "split_seed": seed,
-            "train_names": list(dataset.names), "fit": report, "fit_seconds": time.perf_counter() - start,
+            "train_names": list(dataset.names), "data_source": {object_name: data.throw_source(root, object_name)},
+            "fit": report, "fit_seconds": time.perf_counter() - start,
             "skipped": [p for p, _ in skipped]}
     if "n_support" in report:
         meta["n_support"] = report["n_support"]
@@ -55,14 +56,15 @@ def load(method: str, path: str) -> tuple:
 
 
 def load_or_fit(method: str, object_name: str, checkpoints: str, root: str, skip_bad: bool = False) -> tuple:
-    """(Predictor, names of the throws it was fitted on): the saved fit if there is one, else a fresh fit."""
+    """(Predictor, meta with the names of the throws it was fitted on): the saved fit if there is one, else a fresh
+    fit."""
     path = path_of(checkpoints, method, object_name)
     if os.path.exists(path):
         params, meta = load(method, path)
     else:
         print(f"{path} not found: fitting {method} on the {object_name} training split", file=sys.stderr)
         params, meta = fit_object(method, root, object_name, skip_bad=skip_bad)
-    return MODULES[method].predictor(params, method), set(meta["train_names"])
+    return MODULES[method].predictor(params, method), meta
 
 
 def main(argv=None) -> int:

@@ -518,15 +518,21 @@ def objects_of(config: Config) -> list:
     return names
 
 
+def training_root(config: Config) -> str:
+    """The dataset root a run trains on: ``--data``, or else the simulated throws it makes (the default source)."""
+    if config.data is not None:
+        return config.data
+    from sims import throws
+
+    objects = objects_of(config)
+    if len(objects) != 1:
+        raise ValueError(f"--object {config.object}: simulated throws are made for one object per run")
+    return throws.ensure_dataset(objects[0], config.sim_throws, os.path.join(".cache", "sim"), seed=config.seed)
+
+
 def load_training_data(config: Config):
     """(train Dataset, val Dataset, skipped files) for the config's object(s)."""
-    root, objects = config.data, objects_of(config)
-    if root is None:
-        from sims import throws  # the simulator is the default data source
-
-        if len(objects) != 1:
-            raise ValueError(f"--object {config.object}: simulated throws are made for one object per run")
-        root = throws.ensure_dataset(objects[0], config.sim_throws, os.path.join(".cache", "sim"), seed=config.seed)
+    root, objects = training_root(config), objects_of(config)
     kwargs = dict(objects=objects, seed=config.split_seed, val_fraction=config.val_fraction,
                   skip_bad=config.skip_bad)
     train, skipped = data.load_dataset(root, split="train", **kwargs)
@@ -557,7 +563,9 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
     from tqdm import tqdm
 
     check_config(config)
-    train_ds, val_ds, skipped = load_training_data(config)
+    root = training_root(config)
+    train_ds, val_ds, skipped = load_training_data(config._replace(data=root))
+    source = {name: data.throw_source(root, name) for name in objects_of(config)}  # what train_names refer to
     for path, reason in skipped:
         print(f"skipped {reason}", file=sys.stderr)
     train = prepare(train_ds.trajectories, config.causal_window, config.orientation_input)
@@ -606,7 +614,7 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
                 "val_leading_time_stay_s": row["val_leading_time_stay_s"], "epoch": row["epoch"]}
         checkpoint.save(best_path, {"params": params},
                         _meta(config, row["epoch"], {"kind": "params", "validation": best, "n_train": n_train,
-                                                     "train_names": list(train_ds.names)}))
+                                                     "train_names": list(train_ds.names), "data_source": source}))
         return best
 
     if config.init_from and int(state.epoch) == 0:  # where a fine-tune starts: the first point of its curve

@@ -73,6 +73,37 @@ def test_evaluate_writes_the_contracted_outputs(synthetic_root, tmp_path):
         shutil.copy(tmp_path / wrong / "best.npz", ckpts / wrong / "Banana.npz")
 
 
+def test_trained_names_leave_out_only_throws_of_the_same_source(tmp_path):
+    """A throw's name identifies it only within one source: a file trained on simulated throws (whose names follow
+    the recorded files' pattern) leaves out no recorded throw, and none of another simulated draw."""
+    t, p = parabola(40)
+    real, sim = tmp_path / "real", tmp_path / "sim"
+    for root in (real, sim):
+        for i in range(3):
+            write_throw(str(root / "trimmed_Banana_3" / f"trimmed_Banana_{i}.npz"), t, p)
+    (sim / "trimmed_Banana_3" / "_sim.json").write_text(json.dumps({"object": "Banana", "n": 3, "seed": 5}))
+    assert data.throw_source(str(real), "Banana") == []
+    drawn = data.throw_source(str(sim), "Banana")
+    assert drawn == [{"folder": "trimmed_Banana_3", "seed": 5, "n": 3}]
+    names = ["trimmed_Banana_0", "trimmed_Banana_2"]
+    on_real = {"train_names": names}  # written before data_source was recorded: trained on recorded throws
+    on_sim = {"train_names": names, "data_source": {"Banana": drawn}}
+    other_draw = {"train_names": names, "data_source": {"Banana": [dict(drawn[0], seed=6)]}}
+    assert evaluate.trained_names(on_real, "Banana", str(real)) == set(names)
+    assert evaluate.trained_names(on_real, "Banana", str(sim)) == set()
+    assert evaluate.trained_names(on_sim, "Banana", str(sim)) == set(names)
+    assert evaluate.trained_names(on_sim, "Banana", str(real)) == set()
+    assert evaluate.trained_names(other_draw, "Banana", str(sim)) == set()
+    assert evaluate.trained_names(on_sim, "Banana") == set(names)  # no dataset given: everything recorded
+    dataset, _ = evaluate.evaluation_throws(str(real), "Banana", evaluate.trained_names(on_sim, "Banana", str(real)))
+    assert dataset.names == ("trimmed_Banana_0", "trimmed_Banana_1", "trimmed_Banana_2")
+    dataset, _ = evaluate.evaluation_throws(str(sim), "Banana", evaluate.trained_names(on_sim, "Banana", str(sim)))
+    assert dataset.names == ("trimmed_Banana_1",)
+    (sim / "trimmed_Banana_3" / "_sim.json").write_text("{}")
+    with pytest.raises(data.DataError, match="trimmed_Banana_3.*_sim.json"):
+        data.throw_source(str(sim), "Banana")
+
+
 def test_generalisation_runner_on_two_objects(tmp_path):
     """Two objects with different drag: the EKF fitted on one object and tested on the other, cell by cell."""
     root = str(tmp_path / "origin")

@@ -38,6 +38,7 @@ def test_short_training_lowers_the_loss(synthetic_root, tmp_path, model):
     assert "val_leading_time_s" in last and last["val_leading_time_s"] >= 0
     params, mconf, meta = train.load_params(str(tmp_path / model / "best.npz"))
     assert mconf.model == model and meta["epoch"] == 30 and len(meta["train_names"]) == 11
+    assert meta["data_source"] == {"Banana": []}  # recorded throws: the names are those of the dataset's files
     if model == "nae_df":
         assert "L4" in rows[0]
 
@@ -195,6 +196,9 @@ def test_compact_checkpoint_stores_float16_and_loads_float32(tmp_path):
     err = np.abs(loaded["w"] - tree["w"])
     assert err.max() <= 1e-3 * np.abs(tree["w"]).max() and err.max() > 0  # rounded to 11 significant bits
     assert os.path.getsize(dst) < 0.6 * os.path.getsize(src)
+    checkpoint.compact(src, dst, meta_update={"epoch": 8, "data_source": {"Banana": []}})
+    assert checkpoint.read_meta(dst) == {"epoch": 8, "data_source": {"Banana": []},
+                                         "stored_dtype": "float16 (matrices)"}
 
 
 def test_normalizer_pools_the_augmented_copies_of_real_frames_only():
