@@ -31,10 +31,20 @@ def test_trained_on_the_train_split_only(method):
         assert not trained_on & set(stems[val]), f"{method} {object_name}: trained on validation throws"
 
 
+# the train splits of the simulated throws (checkpoints/README.md, "Simulation-trained banana files"): 100,097 of
+# 100,600 (sims.throws --seed 0 and 1), 1,080 of 1,200 (--seed 5)
+SIM_TRAIN = {"nae": (100097, 0), "nae_df": (100097, 0), "nae_orientation": (1080, 5)}
+
+
 @pytest.mark.parametrize("method", sorted(evaluate.LEARNED))
 def test_the_simulation_trained_files_are_of_their_folders_kind(method):
     """``checkpoints/sim/<method>/Banana.npz`` (trained on simulated banana throws; docs/catching.md, "In-domain
-    predictors on the limited arm") load as that method, not as another kind of model."""
+    predictors on the limited arm") load as that method, not as another kind of model, and record simulated
+    throws as their source, so that on the paper's data they leave out no throw of the same name."""
     path = os.path.join(evaluate.DEFAULT_CHECKPOINTS, "sim", method, "Banana.npz")
     _, _, meta = evaluate.load_learned(method, path)  # ValueError for a file of another kind
-    assert meta["n_train"] == 1080  # the train split of the 1,200 simulated throws (sims.throws --seed 5)
+    n_train, seed = SIM_TRAIN[method]
+    assert meta["n_train"] == len(meta["train_names"]) == n_train
+    assert meta["data_source"]["Banana"][0]["seed"] == seed
+    if os.path.isdir(REAL_DATA):
+        assert evaluate.trained_names(meta, "Banana", REAL_DATA) == set()
