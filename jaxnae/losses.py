@@ -4,7 +4,8 @@
   the causal state has no velocity yet, and its error would swamp the rest).
 - L2, multi-step free running (eq. 2): given frames 0..k, predict every later frame to the end of the throw
   (about 1.2 s, which is what goal prediction needs), for ``splits`` random k per throw.
-- L3, reconstruction (eq. 3): D(E(x)) = x on the input states, in the normaliser's units.
+- L3, reconstruction (eq. 3): D(E(x)) = x on the input states from frame ``recon_first_frame`` on, in the
+  normaliser's units (frames the normaliser's statistics left out would swamp it).
 - L4, NAE-DF (eq. 10): over the filtered beliefs of frames 1..k and the predicted beliefs of frames
   k+1..T-1, either the paper's (x - μ)ᵀ Σ⁻¹ (x - μ) + γ det Σ or the exact Gaussian negative log-likelihood.
 
@@ -51,6 +52,7 @@ class LossConfig(NamedTuple):
     horizon_s: float = 0.0  # > 0: in L2, position scale × (1 + (τ/horizon_s)²), velocity × (1 + τ/horizon_s)
     l4: str = "nll"  # "nll" (exact Gaussian NLL) or "paper" (Mahalanobis + gamma det)
     gamma: float = 1.0
+    recon_first_frame: int = 0  # L3 counts frames from this one on
 
 
 def _scaled_sq(config: LossConfig, err, ahead=None):
@@ -87,8 +89,9 @@ def nae_terms(params: nae.NAEParams, config: LossConfig, throw: Throw, key,
     l1 = _masked_mean(_scaled_sq(config, forced.state - jnp.roll(throw.targets, -1, axis=0)), next_valid)
     std = jax.lax.stop_gradient(params.norm.std)
     features = predictors.encoder_features(model, throw.rotation)
+    recon_valid = throw.mask * (jnp.arange(n) >= config.recon_first_frame).astype(throw.mask.dtype)
     l3 = _masked_mean(jnp.sum(((nae.reconstruct(params, throw.inputs, features) - throw.inputs) / std) ** 2, -1),
-                      throw.mask)
+                      recon_valid)
 
     def free(k):
         run = nae.rollout_from(params, forced, k, throw.dts)

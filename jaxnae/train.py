@@ -74,6 +74,7 @@ class Config(NamedTuple):
     init_q_std_acceleration: float = nae_df.INIT_Q_STD[2]
     init_r_std: float = 1.0  # nae_df.init's 3 suits start_window 0
     causal_window: int = states.CAUSAL_WINDOW
+    norm_first_frame: int = 0
     measured_start: bool = False
     orientation_input: bool = False
     start_window: int = 8
@@ -130,6 +131,9 @@ FIELD_HELP = {
     "init_q_std_acceleration": "m/s^2 per step, NAE-DF's process noise Q at the start",
     "init_r_std": "m/s^2, NAE-DF's acceleration noise R_t at the start",
     "causal_window": "frames of the causal quadratic fit of the input states",
+    "norm_first_frame": "the input normaliser's statistics and L3 count frames from this one of each throw on; "
+                        "e.g. --causal-window - 1: only full-window causal fits, leaving out the release's "
+                        "accelerations (10-40x the flight's spread; jaxnae.train.normalizer_of)",
     "measured_start": "physics steps start from the measured position, not the fitted one",
     "orientation_input": "the encoder also reads each observed frame's measured orientation (the rotation matrix of "
                          "the file's quaternion, x y z w); not the paper's NAE, which reads positions only",
@@ -173,7 +177,7 @@ def check_config(config: Config) -> None:
     """Raise ValueError naming the first setting that cannot train (before anything is loaded or written)."""
     predictors.check_model_config(model_config(config))
     at_least = {"batch_size": 1, "width": 1, "layers": 1, "splits": 1, "eval_every": 1, "warmup_epochs": 0,
-                "sim_throws": 1}
+                "sim_throws": 1, "norm_first_frame": 0}
     positive = ("lr", "filter_lr_scale", "feature_lr_scale", "clip_norm", "scale_position", "scale_velocity",
                 "scale_acceleration", "position_std", "init_q_std_position", "init_q_std_velocity",
                 "init_q_std_acceleration", "init_r_std")
@@ -216,7 +220,8 @@ def loss_config(config: Config) -> losses.LossConfig:
     return losses.LossConfig(w_teacher=config.w_teacher, w_free=config.w_free, w_recon=config.w_recon,
                              w_filter=config.w_filter if config.model == "nae_df" else 0.0,
                              scale=(config.scale_position, config.scale_velocity, config.scale_acceleration),
-                             splits=config.splits, horizon_s=config.horizon_s, l4=config.l4, gamma=config.gamma)
+                             splits=config.splits, horizon_s=config.horizon_s, l4=config.l4, gamma=config.gamma,
+                             recon_first_frame=config.norm_first_frame)
 
 
 def augment_config(config: Config) -> augment.AugmentConfig:
@@ -246,14 +251,23 @@ def pivot_of(train: TrainData):
     return centre.at[1].set(0.0)
 
 
-@partial(jax.jit, static_argnames=("aug", "draws"))
-def normalizer_of(train: TrainData, aug: augment.AugmentConfig, key, draws: int = 8) -> nae.Normalizer:
+@partial(jax.jit, static_argnames=("aug", "draws", "first_frame"))
+def normalizer_of(train: TrainData, aug: augment.AugmentConfig, key, draws: int = 8,
+                  first_frame: int = 0) -> nae.Normalizer:
     """Mean and std of the input states under the augmentation the model will see: ``draws`` augmented copies of
-    every training throw, real frames only. One copy is in memory at a time (two passes over the draws, the
-    mean then the variance), so the peak does not grow with ``draws`` (100k throws: ~0.6 GB per copy)."""
+    every training throw, real frames from ``first_frame`` on. One copy is in memory at a time (two passes over
+    the draws, the mean then the variance), so the peak does not grow with ``draws`` (100k throws: ~0.6 GB per
+    copy).
+
+    Why ``first_frame``: a causal fit over fewer than its 15 frames reaches back to the release, whose
+    accelerations (p99 of |a - g| 77-177 m/s^2 in frames 0-13 of the real throws, 9-26 m/s^2 after) make the
+    acceleration std 10-40x the flight's spread, so the flight's |a - g| of 1-5 m/s^2 is a few hundredths of the
+    network's unit. From frame 14 on the std is the flight's own (1-7 m/s^2).
+    """
     pivot = pivot_of(train)
     keys = jax.random.split(key, draws)
-    w = train.mask[..., None]
+    frames = jnp.arange(train.mask.shape[1]) >= first_frame
+    w = (train.mask * frames)[..., None]
 
     def copy(k):
         rot, shift = augment.sample(k, aug)
@@ -371,7 +385,8 @@ def make_train(config: Config, train: TrainData, mesh: jax.sharding.Mesh | None 
     @jax.jit
     def fresh_params(key, train: TrainData):
         k_norm, k_params = jax.random.split(jax.random.fold_in(key, 2**31 - 1))
-        return predictors.init_params(mconf, k_params, normalizer_of(train, aconf, k_norm), **filter_init(config))
+        norm = normalizer_of(train, aconf, k_norm, first_frame=config.norm_first_frame)
+        return predictors.init_params(mconf, k_params, norm, **filter_init(config))
 
     def init(key, params=None) -> TrainState:
         """The state at epoch 0: fresh parameters, or ``params`` (a warm start) with the optimiser started there."""
@@ -434,7 +449,7 @@ def _model_config_dict(mconf: predictors.ModelConfig) -> dict:
 RESUMABLE_CHANGES = ("data", "out", "epochs", "eval_every", "skip_bad")
 # What a run whose config.json predates a field ran with.
 LEGACY_VALUES = {"filter_lr_scale": 1.0, "ema_epochs": 0.0, "aligned_acceleration": False, "nae_start": False,
-                 "orientation_input": False, "feature_lr_scale": 1.0}
+                 "orientation_input": False, "feature_lr_scale": 1.0, "norm_first_frame": 0}
 
 
 def resume_differences(saved: dict, config: Config) -> list:

@@ -201,9 +201,11 @@ def test_compact_checkpoint_stores_float16_and_loads_float32(tmp_path):
                                          "stored_dtype": "float16 (matrices)"}
 
 
-def test_normalizer_pools_the_augmented_copies_of_real_frames_only():
+@pytest.mark.parametrize("first_frame", [0, 3])
+def test_normalizer_pools_the_augmented_copies_of_real_frames_only(first_frame):
     """``train.normalizer_of`` against float64 numpy over all ``draws`` augmented copies stacked at once; padded
-    frames (garbage here) must not count, and a wrong pooling (unweighted, or one copy) must not pass."""
+    frames (garbage here) and frames before ``first_frame`` (a release, 50x the rest) must not count, and a wrong
+    pooling (unweighted, or one copy, or the release counted) must not pass."""
     from jaxnae import augment
 
     rng = np.random.default_rng(7)
@@ -211,23 +213,29 @@ def test_normalizer_pools_the_augmented_copies_of_real_frames_only():
     length = rng.integers(4, t + 1, n)
     mask = (np.arange(t)[None] < length[:, None]).astype(np.float32)
     inputs = rng.normal(size=(n, t, 9)).astype(np.float32) * [1, 2, 3, 0.5, 1, 4, 2, 1, 9]
+    if first_frame:
+        inputs[:, :first_frame] *= 50.0
     inputs[mask == 0] = 1e3  # padding: must be ignored
     position = rng.normal(size=(n, t, 3)).astype(np.float32)
     prepared = train.TrainData(*(jax.numpy.asarray(x) for x in (inputs, inputs, position, np.full((n, t), 1 / 120.0),
                                                             mask, length)))
     aug, key, draws = augment.AugmentConfig(), jax.random.PRNGKey(3), 6
-    got = train.normalizer_of(prepared, aug, key, draws)
+    got = train.normalizer_of(prepared, aug, key, draws, first_frame=first_frame)
     pivot = train.pivot_of(prepared)
+    counted = (mask > 0) & (np.arange(t)[None] >= first_frame)
     full = []
     for k in jax.random.split(key, draws):
         rot, shift = augment.sample(k, aug)
         full.append(np.asarray(augment.transform_states(prepared.inputs, rot, pivot, shift), np.float64))
-    stacked = np.concatenate([c[mask > 0] for c in full])  # [draws * real frames, 9]
+    stacked = np.concatenate([c[counted] for c in full])  # [draws * counted frames, 9]
     np.testing.assert_allclose(got.mean, stacked.mean(0), rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(got.std, np.maximum(stacked.std(0), 1e-3), rtol=1e-5)
     # the wrong poolings fail: one copy only, or the padded frames counted
-    assert not np.allclose(got.std, np.maximum(full[0][mask > 0].std(0), 1e-3), rtol=1e-3)
+    assert not np.allclose(got.std, np.maximum(full[0][counted].std(0), 1e-3), rtol=1e-3)
     assert not np.allclose(got.mean, np.concatenate(full).reshape(-1, 9).mean(0), atol=1e-2)
+    if first_frame:
+        every_real = np.concatenate([c[mask > 0] for c in full])
+        assert not np.allclose(got.std, every_real.std(0), rtol=0.1)
 
 
 @pytest.mark.parametrize("flags,message", [(["--start-window", "16"], "start_window = 16"),
