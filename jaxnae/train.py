@@ -133,7 +133,7 @@ FIELD_HELP = {
     "causal_window": "frames of the causal quadratic fit of the input states",
     "norm_first_frame": "the input normaliser's statistics and L3 count frames from this one of each throw on; "
                         "e.g. --causal-window - 1: only full-window causal fits, leaving out the release's "
-                        "accelerations (10-40x the flight's spread; jaxnae.train.normalizer_of)",
+                        "accelerations (2-23x the flight's spread; jaxnae.train.normalizer_of)",
     "measured_start": "physics steps start from the measured position, not the fitted one",
     "orientation_input": "the encoder also reads each observed frame's measured orientation (the rotation matrix of "
                          "the file's quaternion, x y z w); not the paper's NAE, which reads positions only",
@@ -259,10 +259,11 @@ def normalizer_of(train: TrainData, aug: augment.AugmentConfig, key, draws: int 
     the draws, the mean then the variance), so the peak does not grow with ``draws`` (100k throws: ~0.6 GB per
     copy).
 
-    Why ``first_frame``: a causal fit over fewer than its 15 frames reaches back to the release, whose
-    accelerations (p99 of |a - g| 77-177 m/s^2 in frames 0-13 of the real throws, 9-26 m/s^2 after) make the
-    acceleration std 10-40x the flight's spread, so the flight's |a - g| of 1-5 m/s^2 is a few hundredths of the
-    network's unit. From frame 14 on the std is the flight's own (1-7 m/s^2).
+    Why ``first_frame``: a causal fit over fewer than its 15 frames reaches back to the release (and over 3-5
+    frames it amplifies the mocap noise). Its accelerations (p99 of |a - g| 77-177 m/s^2 in frames 0-13 of the
+    real throws, 9-26 m/s^2 after) make the acceleration std 2-23x the flight's (Banana: 14-43 against
+    2.2-3.5 m/s^2), so the flight's |a - g| of 1-5 m/s^2 is a few hundredths of the network's unit. From frame
+    14 on the std is the flight's own, 0.9-7 m/s^2 (``python -m benchmarks.acceleration_spread``).
     """
     pivot = pivot_of(train)
     keys = jax.random.split(key, draws)

@@ -202,3 +202,29 @@ def test_time_to_lt_reports_the_best_evaluation_of_both_stages_when_the_target_i
                                        "date": "d", "rows": [row]})
     assert "not reached after 7 epochs (4 from scratch + 3 fine-tuning)" in table
     assert f"at epoch {best['epoch']}" in table
+
+
+def test_acceleration_spread_separates_the_release_frames(synthetic_root, tmp_path):
+    """The rows count each frame range's real frames and measure them: a release pushed into the first frames
+    shows in their row only; on the smooth synthetic flights through the CLI, |a - g| stays that of drag."""
+    from benchmarks import acceleration_spread
+
+    rng = np.random.default_rng(5)
+    acc = np.tile(acceleration_spread.GRAVITY, (6, 30, 1)) + 0.5 * rng.normal(size=(6, 30, 3))
+    acc[:, :4] += 40.0 * rng.normal(size=(6, 4, 3))
+    mask = (np.arange(30)[None] < rng.integers(20, 31, 6)[:, None]).astype(np.float32)
+    acc[mask == 0] = 1e4  # padding: never counted
+    rows = {r["frames"]: r for r in acceleration_spread.spread_rows("X", acc, mask, 4)}
+    assert [rows[k]["count"] for k in ("all", "< 4", ">= 4")] == [int(mask.sum()), 24, int(mask.sum()) - 24]
+    late = acc[:, 4:][mask[:, 4:] > 0]
+    np.testing.assert_allclose(rows[">= 4"]["std_m_s2"], late.std(0), rtol=1e-6)
+    assert max(rows[">= 4"]["std_m_s2"]) < 0.7 < 20 < min(rows["< 4"]["std_m_s2"])
+    assert rows["< 4"]["p99_a_minus_g_m_s2"] > 30 > 3 > rows[">= 4"]["p99_a_minus_g_m_s2"]
+
+    out = tmp_path / "spread.json"
+    assert acceleration_spread.main(["--data", synthetic_root, "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert {r["frames"] for r in result["rows"]} == {"all", "< 14", ">= 14"}
+    late_row = next(r for r in result["rows"] if r["frames"] == ">= 14")
+    assert late_row["count"] > 0 and late_row["p99_a_minus_g_m_s2"] < 5.0
+    assert "| Banana | >= 14 |" in (tmp_path / "spread.md").read_text()

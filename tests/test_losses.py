@@ -25,7 +25,8 @@ def _throw(rng):
 @pytest.mark.parametrize("recon_first_frame", [0, 6])
 def test_teacher_forcing_and_reconstruction_are_the_papers_equations(recon_first_frame):
     rng = np.random.default_rng(recon_first_frame + 11)
-    norm = nae.Normalizer(jnp.asarray(rng.normal(size=9), jnp.float32), jnp.asarray(rng.uniform(0.5, 3, 9), jnp.float32))
+    norm = nae.Normalizer(jnp.asarray(rng.normal(size=9), jnp.float32),
+                          jnp.asarray(rng.uniform(0.5, 3, 9), jnp.float32))
     params = nae.init(jax.random.PRNGKey(int(rng.integers(1 << 30))), norm, width=16, num_layers=1)
     throw = _throw(rng)
     config = losses.LossConfig(scale=(0.02, 0.2, 2.0), recon_first_frame=recon_first_frame)
