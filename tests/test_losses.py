@@ -1,4 +1,4 @@
-"""L1 and L3 of ``jaxnae.losses`` against the paper's equations (1) and (3) written out in float64 numpy on the
+"""L1, L2 and L3 of ``jaxnae.losses`` against the paper's equations (1)-(3) written out in float64 numpy on the
 model's own outputs, on a random throw; a wrong frame selection must fail."""
 
 import jax
@@ -50,3 +50,46 @@ def test_teacher_forcing_and_reconstruction_are_the_papers_equations(recon_first
         assert not np.isclose(float(terms["L3"]), per_frame[:LENGTH].mean(), rtol=1e-2)
     else:  # and padded frames too
         assert not np.isclose(float(terms["L3"]), per_frame.mean(), rtol=1e-2)
+
+
+
+def _free_running_reference(params, forced, throw, ks, lead, horizon_s):
+    """Eq. (2) in float64 numpy; ``lead(k, frames)`` gives the time ahead of each predicted frame, s."""
+    targets = np.asarray(throw.targets, np.float64)
+    per_start = []
+    for k in ks:
+        run = np.asarray(nae.rollout_from(params, forced, int(k), throw.dts).state, np.float64)
+        frames = np.arange(k + 1, LENGTH)
+        grow = np.ones((len(frames), 9))
+        if horizon_s:
+            tau = lead(k, frames)
+            grow[:, :3] = (1 + (tau / horizon_s) ** 2)[:, None]
+            grow[:, 3:6] = (1 + tau / horizon_s)[:, None]
+        err = (run[: len(frames)] - targets[frames]) / (np.repeat([0.02, 0.2, 2.0], 3) * grow)
+        per_start.append(np.mean(np.sum(err**2, -1)))
+    return np.mean(per_start)
+
+
+@pytest.mark.parametrize("horizon_s", [0.0, 0.3])
+def test_free_running_is_the_papers_equation_with_the_lead_widened_scale(horizon_s):
+    """L2 (eq. 2): after observing frames 0..k, row j predicts frame k + 1 + j; the squared error in units of
+    the scale, position's widened by 1 + (tau / horizon)^2 and velocity's by 1 + tau / horizon with tau the time
+    ahead from the stamps, over real frames, averaged per start and then over the starts. Uneven time steps,
+    so that a lead counted in frames at the mean step fails."""
+    rng = np.random.default_rng(int(horizon_s * 10) + 3)
+    norm = nae.Normalizer(jnp.zeros(9), jnp.asarray(rng.uniform(0.5, 3, 9), jnp.float32))
+    params = nae.init(jax.random.PRNGKey(int(rng.integers(1 << 30))), norm, width=16, num_layers=1)
+    dts = np.asarray(rng.uniform(0.5, 3.0, T) / 120.0, np.float32)
+    throw = _throw(rng)._replace(dts=jnp.asarray(dts))
+    t = np.concatenate([[0.0], np.cumsum(dts.astype(np.float64))])  # frame i at t[i]
+    config = losses.LossConfig(scale=(0.02, 0.2, 2.0), horizon_s=horizon_s, splits=3)
+    model = predictors.ModelConfig(model="nae", width=16, layers=1, start_window=0)
+    terms, forced, ks = losses.nae_terms(params, config, throw, jax.random.PRNGKey(4), model)
+    ks = np.asarray(ks)
+    assert len(set(ks.tolist())) > 1  # the average over starts is exercised
+
+    expected = _free_running_reference(params, forced, throw, ks, lambda k, f: t[f] - t[k], horizon_s)
+    np.testing.assert_allclose(terms["L2"], expected, rtol=1e-4)
+    if horizon_s:
+        in_frames = _free_running_reference(params, forced, throw, ks, lambda k, f: (f - k) * dts.mean(), horizon_s)
+        assert not np.isclose(float(terms["L2"]), in_frames, rtol=1e-3)
