@@ -353,6 +353,9 @@ def make_train(config: Config, train: TrainData, mesh: jax.sharding.Mesh | None 
     mesh = sharding.make_mesh(1) if mesh is None else mesh
     mconf, lconf, aconf = model_config(config), loss_config(config), augment_config(config)
     n = int(train.inputs.shape[0])
+    if not float(jnp.sum(train.mask[:, config.norm_first_frame:])) > 0:  # the normaliser would be 0 / 0
+        raise ValueError(f"norm_first_frame = {config.norm_first_frame}: no training throw has a frame that late "
+                         f"(the longest has {int(jnp.max(train.length))})")
     batch = min(config.batch_size, n)
     sharding.check_divisible(batch, mesh, "batch size (min(--batch-size, training throws))")
     n_batches = steps_per_epoch(config, n)

@@ -238,6 +238,15 @@ def test_normalizer_pools_the_augmented_copies_of_real_frames_only(first_frame):
         assert not np.allclose(got.std, every_real.std(0), rtol=0.1)
 
 
+def test_a_normaliser_with_no_frame_left_is_refused_before_anything_is_written(synthetic_root, tmp_path, capsys):
+    out = tmp_path / "run"
+    code = train.main(["--data", synthetic_root, "--object", "Banana", "--model", "nae", "--out", str(out),
+                       "--epochs", "1", "--norm-first-frame", "100000", "--no-progress"])
+    assert code == 1
+    assert "norm_first_frame = 100000: no training throw has a frame that late" in capsys.readouterr().err
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("flags,message", [(["--start-window", "16"], "start_window = 16"),
                                            (["--start-window", "8", "--measured-start"], "measured_start"),
                                            (["--model", "lstm"], "model must be one of")])
