@@ -22,8 +22,6 @@ import numpy as np
 
 from jaxnae import atomic, data, states
 
-GRAVITY = np.array([0.0, -9.81, 0.0])  # m/s^2, y up
-
 
 def spread_rows(name: str, accelerations: np.ndarray, mask: np.ndarray, first_frame: int) -> list:
     """Rows of one object: ``accelerations`` [B, T, 3] m/s^2 (y up), ``mask`` [B, T] real frames."""
@@ -33,10 +31,11 @@ def spread_rows(name: str, accelerations: np.ndarray, mask: np.ndarray, first_fr
     rows = []
     for label, chosen in ranges.items():
         a = accelerations[chosen]
+        empty = len(a) == 0
         rows.append({"object": name, "frames": label, "count": int(len(a)),
-                     "std_m_s2": [float(x) for x in a.std(0)] if len(a) else [float("nan")] * 3,
-                     "p99_a_minus_g_m_s2": float(np.percentile(np.linalg.norm(a - GRAVITY, axis=1), 99))
-                     if len(a) else float("nan")})
+                     "std_m_s2": [float("nan")] * 3 if empty else [float(x) for x in a.std(0)],
+                     "p99_a_minus_g_m_s2": float("nan") if empty else
+                     float(np.percentile(np.linalg.norm(a - data.GRAVITY, axis=1), 99))})
     return rows
 
 

@@ -208,9 +208,10 @@ def test_acceleration_spread_separates_the_release_frames(synthetic_root, tmp_pa
     """The rows count each frame range's real frames and measure them: a release pushed into the first frames
     shows in their row only; on the smooth synthetic flights through the CLI, |a - g| stays that of drag."""
     from benchmarks import acceleration_spread
+    from jaxnae import data
 
     rng = np.random.default_rng(5)
-    acc = np.tile(acceleration_spread.GRAVITY, (6, 30, 1)) + 0.5 * rng.normal(size=(6, 30, 3))
+    acc = np.tile(data.GRAVITY, (6, 30, 1)) + 0.5 * rng.normal(size=(6, 30, 3))
     acc[:, :4] += 40.0 * rng.normal(size=(6, 4, 3))
     mask = (np.arange(30)[None] < rng.integers(20, 31, 6)[:, None]).astype(np.float32)
     acc[mask == 0] = 1e4  # padding: never counted
