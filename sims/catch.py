@@ -41,11 +41,13 @@ the rim/walls without entering).
 
 CLI: ``python -m sims.catch --object banana --predictor nae_df --n 4096 --json OUT.json``; OUT.json is
 ``{"<predictor>": {"success_rate": r, "ci95": [lo, hi], "n": n, "failures": {"<cause>": count}, "complete": c,
-"align": a, "max_tilt_deg": m, "follow": f, "follow_lead": l}}``, rewritten (atomically) after every chunk:
+"outcomes": [name per world], "seed": s, "align": a, "max_tilt_deg": m, "follow": f, "follow_lead": l}}``,
+rewritten (atomically) after every chunk:
 ``complete`` is false while (or if a stopped run left) only the first ``n`` of ``--n`` worlds are counted;
-``align``, ``max_tilt_deg``: the basket's pose rule of ``--align`` / ``--max-tilt-deg``; ``follow``,
-``follow_lead``: its cushioning motion of ``--follow`` / ``--follow-lead`` (files written before these keys
-existed lack them: align 0, follow 0).
+``outcomes``: ``"success"`` or the cause, world i = fold_in(PRNGKey(seed), i) at position i (files written
+before these keys existed lack ``outcomes`` and ``seed``); ``align``, ``max_tilt_deg``: the basket's pose rule
+of ``--align`` / ``--max-tilt-deg``; ``follow``, ``follow_lead``: its cushioning motion of ``--follow`` /
+``--follow-lead`` (files written before these keys existed lack them: align 0, follow 0).
 """
 from __future__ import annotations
 
@@ -727,12 +729,20 @@ def wilson(successes: int, n: int, z: float = 1.96) -> tuple:
     return (float(max(0.0, mid - half)), float(min(1.0, mid + half)))
 
 
+def outcome_names(outcomes: np.ndarray) -> list:
+    """Outcome codes -> names, ``"success"`` or a cause of ``CAUSES``, in world order."""
+    return ["success" if o == SUCCESS else CAUSES[o] for o in np.asarray(outcomes).tolist()]
+
+
 def summarize(outcomes: np.ndarray) -> dict:
-    """``{"success_rate", "ci95", "n", "failures": {cause: count}}`` of outcome codes."""
+    """``{"success_rate", "ci95", "n", "failures": {cause: count}, "outcomes": [name per world]}`` of outcome
+    codes; ``outcomes`` (world i of the run first) lets two predictors run on the same worlds be compared world
+    by world (``benchmarks.catch_compare``)."""
     n = int(len(outcomes))
     wins = int(np.sum(outcomes == SUCCESS))
     return {"success_rate": wins / n if n else 0.0, "ci95": list(wilson(wins, n)), "n": n,
-            "failures": {c: int(np.sum(outcomes == i)) for i, c in enumerate(CAUSES)}}
+            "failures": {c: int(np.sum(outcomes == i)) for i, c in enumerate(CAUSES)},
+            "outcomes": outcome_names(outcomes)}
 
 
 def make_runner(scene: Scene, pred: Predictor, per_world: bool = False):
@@ -920,11 +930,13 @@ def main(argv=None) -> None:
         summary, outcomes, scene, kept = catch_rate(
             args.object, name, args.n, args.seed, args.chunk, config=config, checkpoint=args.checkpoint,
             keep=args.video_n if args.video else 0,
-            on_chunk=lambda done, name=name: write(name, {**summarize(done), "complete": False, **pose}))
+            on_chunk=lambda done, name=name: write(
+                name, {**summarize(done), "complete": False, "seed": args.seed, **pose}))
         if args.video:
             print("wrote", video(scene, name, kept, outcomes, args.video), flush=True)
-        write(name, {**summary, "complete": True, **pose})
-        print(json.dumps({name: summary}), f"({time.time() - t0:.1f} s)", flush=True)
+        write(name, {**summary, "complete": True, "seed": args.seed, **pose})
+        shown = {k: v for k, v in summary.items() if k != "outcomes"}
+        print(json.dumps({name: shown}), f"({time.time() - t0:.1f} s)", flush=True)
 
 
 if __name__ == "__main__":

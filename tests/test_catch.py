@@ -331,6 +331,7 @@ def test_classify_names_success_and_a_diverged_world():
     assert [catch.CAUSES[o] if o != catch.SUCCESS else "success" for o in out] == ["success", "diverged",
                                                                                    "bounced_out"]
     assert catch.summarize(out)["failures"]["diverged"] == 1
+    assert catch.summarize(out)["outcomes"] == ["success", "diverged", "bounced_out"]
 
 
 def test_cli_keeps_the_part_of_a_run_that_was_stopped(tmp_path, monkeypatch):
@@ -373,6 +374,9 @@ def test_cli_keeps_the_part_of_a_run_that_was_stopped(tmp_path, monkeypatch):
     assert got["oracle"] == {"n": 1}
     assert got["newton"]["complete"] is False and got["newton"]["n"] == 16
     assert got["newton"]["success_rate"] == pytest.approx(np.mean(done == catch.SUCCESS))
+    # world by world, in world order, with the seed that names the worlds (benchmarks.catch_compare pairs them)
+    assert got["newton"]["seed"] == 0
+    assert got["newton"]["outcomes"] == ["success" if o == catch.SUCCESS else catch.CAUSES[o] for o in done]
     assert sum(got["newton"]["failures"].values()) == 16 - np.sum(done == catch.SUCCESS)
     assert not list(tmp_path.glob(".tmp-*"))  # the atomic write left no temporary file
 
