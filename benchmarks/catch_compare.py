@@ -5,7 +5,8 @@
 Each ``FILE:PREDICTOR`` is an entry of a ``python -m sims.catch --json`` file whose ``outcomes`` list (one name
 per world, written since session 23) says what happened in world i; several after ``--a`` / ``--b`` are joined in
 order, and the i-th of ``--a`` must hold the same worlds as the i-th of ``--b`` (same ``seed`` and ``n``: the
-worlds fold_in(PRNGKey(seed), i) are then the same throws; the loop settings must agree too). Printed and
+worlds fold_in(PRNGKey(seed), i) are then the same throws; the loop settings must agree too; ``--prefix``
+compares a pair of different ``n``, such as two runs still going, on its common first worlds). Printed and
 written:
 
 - ``paired``: worlds both caught, only A, only B, neither, and the exact McNemar p (two-sided binomial test
@@ -88,19 +89,23 @@ def load_entry(spec: str) -> dict:
     return entry
 
 
-def joined(specs_a: list, specs_b: list) -> tuple:
-    """Outcome lists of A and B joined over the pairs (the i-th of each must be the same worlds)."""
+def joined(specs_a: list, specs_b: list, prefix: bool = False) -> tuple:
+    """Outcome lists of A and B joined over the pairs (the i-th of each must be the same worlds). ``prefix``:
+    a pair of different ``n`` (a run still going, or stopped) is compared on its first min(n) worlds, which
+    are the same throws (world i depends on the seed and i only)."""
     if len(specs_a) != len(specs_b):
         raise ValueError(f"{len(specs_a)} entries for A against {len(specs_b)} for B: pair them one to one")
     out_a, out_b = [], []
     for sa, sb in zip(specs_a, specs_b):
         ea, eb = load_entry(sa), load_entry(sb)
-        for key in ("seed", "n", *LOOP_KEYS):
+        for key in ("seed", *(() if prefix else ("n",)), *LOOP_KEYS):
             if ea.get(key) != eb.get(key):
                 raise ValueError(f"{sa} and {sb} differ in {key!r} ({ea.get(key)} against {eb.get(key)}): "
-                                 "not the same worlds under the same loop")
-        out_a += ea["outcomes"]
-        out_b += eb["outcomes"]
+                                 "not the same worlds under the same loop" + ("" if key != "n" else
+                                                                              " (--prefix: their common part)"))
+        n = min(ea["n"], eb["n"])
+        out_a += ea["outcomes"][:n]
+        out_b += eb["outcomes"][:n]
     return out_a, out_b
 
 
@@ -109,10 +114,12 @@ def main(argv=None) -> None:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--a", nargs="+", required=True, metavar="FILE:PREDICTOR")
     ap.add_argument("--b", nargs="+", required=True, metavar="FILE:PREDICTOR")
+    ap.add_argument("--prefix", action="store_true",
+                    help="compare a pair of different n on its first min(n) worlds (a run still going)")
     ap.add_argument("--json", help="also write the result here (atomically)")
     args = ap.parse_args(argv)
     try:
-        out_a, out_b = joined(args.a, args.b)
+        out_a, out_b = joined(args.a, args.b, prefix=args.prefix)
     except (ValueError, OSError, json.JSONDecodeError) as e:
         sys.exit(f"catch_compare: {e}")
     result = {"a": args.a, "b": args.b, **compare(out_a, out_b)}

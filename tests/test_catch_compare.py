@@ -90,6 +90,13 @@ def test_cli_pairs_files_and_refuses_other_worlds(tmp_path, capsys):
                                  catch.outcome_names(np.concatenate([draws["b12"], draws["b13"]])))
     assert got["n"] == 32 and got["paired"] == want["paired"] and got["unpaired"] == want["unpaired"]
     assert "McNemar p" in capsys.readouterr().out
+    # a run still going (fewer worlds) is refused, or with --prefix compared on the worlds both have
+    short = write_run(tmp_path / "short.json", 12, {"nae_df": draws["b12"][:10]})
+    with pytest.raises(SystemExit, match="'n'.*--prefix"):
+        catch_compare.main(["--a", f"{f12}:nae", "--b", f"{short}:nae_df"])
+    catch_compare.main(["--a", f"{f12}:nae", "--b", f"{short}:nae_df", "--prefix", "--json", str(out)])
+    want = catch_compare.compare(catch.outcome_names(draws["a12"][:10]), catch.outcome_names(draws["b12"][:10]))
+    assert json.loads(out.read_text())["paired"] == want["paired"]
     # other worlds, another loop, a file from before per-world outcomes, a missing entry: refused by name
     other_loop = write_run(tmp_path / "l6.json", 12, {"nae_df": draws["b12"]}, control_latency=6)
     old = tmp_path / "old.json"
