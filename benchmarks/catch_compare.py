@@ -71,8 +71,8 @@ def compare(outcomes_a: list, outcomes_b: list) -> dict:
 
 
 def load_entry(spec: str) -> dict:
-    """``FILE:PREDICTOR`` -> that predictor's entry of a ``sims.catch`` JSON file, checked to be complete and to
-    hold per-world outcomes; errors name the file and what is missing."""
+    """``FILE:PREDICTOR`` -> that predictor's entry of a ``sims.catch`` JSON file (complete or not), checked to
+    hold the seed and one outcome per counted world; errors name the file and what is missing."""
     path, sep, name = spec.rpartition(":")
     if not sep or not path or not name:
         raise ValueError(f"{spec!r}: expected FILE:PREDICTOR")
@@ -100,9 +100,9 @@ def joined(specs_a: list, specs_b: list, prefix: bool = False) -> tuple:
         ea, eb = load_entry(sa), load_entry(sb)
         for key in ("seed", *(() if prefix else ("n",)), *LOOP_KEYS):
             if ea.get(key) != eb.get(key):
+                hint = " (--prefix: their common part)" if key == "n" else ""
                 raise ValueError(f"{sa} and {sb} differ in {key!r} ({ea.get(key)} against {eb.get(key)}): "
-                                 "not the same worlds under the same loop" + ("" if key != "n" else
-                                                                              " (--prefix: their common part)"))
+                                 f"not the same worlds under the same loop{hint}")
         n = min(ea["n"], eb["n"])
         out_a += ea["outcomes"][:n]
         out_b += eb["outcomes"][:n]

@@ -52,7 +52,6 @@ def test_teacher_forcing_and_reconstruction_are_the_papers_equations(recon_first
         assert not np.isclose(float(terms["L3"]), per_frame.mean(), rtol=1e-2)
 
 
-
 def _free_running_reference(params, forced, throw, ks, lead, horizon_s):
     """Eq. (2) in float64 numpy; ``lead(k, frames)`` gives the time ahead of each predicted frame, s."""
     targets = np.asarray(throw.targets, np.float64)
