@@ -47,6 +47,7 @@ class Config(NamedTuple):
     lr: float = 1e-3
     filter_lr_scale: float = 100.0
     feature_lr_scale: float = 1.0
+    nae_lr_scale: float = 1.0
     end_lr_ratio: float = 0.05
     warmup_epochs: int = 5
     weight_decay: float = 1e-4
@@ -103,6 +104,8 @@ FIELD_HELP = {
     "filter_lr_scale": "NAE-DF: the noise head's and Q's learning rate is lr times this",
     "feature_lr_scale": "--orientation-input: the encoder's weights of the orientation features learn at lr times "
                         "this (their zero start from a plain --init-from NAE moves about lr a step otherwise)",
+    "nae_lr_scale": "NAE-DF: the NAE's weights learn at lr times this (0 holds an --init-from NAE as it is: only "
+                    "the filter's noise learns, by L4)",
     "end_lr_ratio": "the cosine schedule ends at lr times this",
     "warmup_epochs": "epochs of linear warm-up from 0 to lr",
     "weight_decay": "AdamW's decoupled weight decay",
@@ -181,8 +184,8 @@ def check_config(config: Config) -> None:
     positive = ("lr", "filter_lr_scale", "feature_lr_scale", "clip_norm", "scale_position", "scale_velocity",
                 "scale_acceleration", "position_std", "init_q_std_position", "init_q_std_velocity",
                 "init_q_std_acceleration", "init_r_std")
-    non_negative = ("end_lr_ratio", "weight_decay", "ema_epochs", "horizon_s", "w_teacher", "w_free", "w_recon",
-                    "w_filter", "gamma", "max_angle", "shift_xz", "shift_y")
+    non_negative = ("nae_lr_scale", "end_lr_ratio", "weight_decay", "ema_epochs", "horizon_s", "w_teacher", "w_free",
+                    "w_recon", "w_filter", "gamma", "max_angle", "shift_xz", "shift_y")
     values = config._asdict()
     problems = [f"{k} = {values[k]}: must be at least {m}" for k, m in at_least.items() if not values[k] >= m]
     if not config.epochs >= (0 if config.init_from else 1):
@@ -190,6 +193,9 @@ def check_config(config: Config) -> None:
                         "point is validated and kept as best.npz)")
     problems += [f"{k} = {values[k]}: must be > 0" for k in positive if not values[k] > 0]
     problems += [f"{k} = {values[k]}: must be >= 0" for k in non_negative if not values[k] >= 0]
+    if config.nae_lr_scale != 1.0 and config.model != "nae_df":
+        problems.append(f"nae_lr_scale = {config.nae_lr_scale}: only NAE-DF has parameters beside the NAE's (use 1 "
+                        "with --model nae)")
     if config.l4 not in ("nll", "paper"):
         problems.append(f"l4 = {config.l4!r}: must be 'nll' or 'paper'")
     if not 0.0 <= config.val_fraction < 1.0:
@@ -299,8 +305,9 @@ def steps_per_epoch(config: Config, n: int) -> int:
 
 def make_optimizer(config: Config, n_train: int) -> optim.GradientTransformation:
     """Global-norm clipping, AdamW on the warm-up + cosine schedule; for NAE-DF the filter's noise parameters
-    take ``filter_lr_scale`` times the step, and the encoder's orientation rows ``feature_lr_scale`` times. Adam
-    moves a parameter by about the learning rate per step, so at a fine-tuning rate of 1e-4 a few hundred steps
+    take ``filter_lr_scale`` times the step and its NAE ``nae_lr_scale`` times (0: the filter alone learns), and
+    the encoder's orientation rows ``feature_lr_scale`` times. Adam moves a parameter by about the learning rate
+    per step, so at a fine-tuning rate of 1e-4 a few hundred steps
     move log Q and the noise head's bias (log-scale quantities of order 1) by a few hundredths: without the
     factor the "learned" noise stays at its initial value (it did in every NAE-DF file shipped before
     2026-12-16, session 7); the orientation rows, started at zero, likewise."""
@@ -309,7 +316,7 @@ def make_optimizer(config: Config, n_train: int) -> optim.GradientTransformation
     schedule = optim.warmup_cosine_schedule(config.lr, warmup, max(1, config.epochs * steps - warmup),
                                             end_value=config.lr * config.end_lr_ratio)
     parts = [optim.clip_by_global_norm(config.clip_norm), optim.adamw(schedule, weight_decay=config.weight_decay)]
-    if (config.model == "nae_df" and config.filter_lr_scale != 1.0) or (
+    if (config.model == "nae_df" and (config.filter_lr_scale, config.nae_lr_scale) != (1.0, 1.0)) or (
             config.orientation_input and config.feature_lr_scale != 1.0):
         parts.append(optim.scale_by_tree(partial(_lr_factors, config)))
     if config.ema_epochs > 0:
@@ -328,8 +335,8 @@ def evaluated_params(config: Config, state: TrainState):
 
 def _lr_factors(config: Config, tree):
     """Learning-rate factors of the trainable parameters, one per leaf (broadcast against it): NAE-DF's noise
-    head and Q ``filter_lr_scale``; the encoder's rows of the orientation features ``feature_lr_scale`` (a
-    [9 + F, 1] column); 1 elsewhere."""
+    head and Q ``filter_lr_scale``, its NAE ``nae_lr_scale``; the encoder's rows of the orientation features
+    ``feature_lr_scale`` (a [9 + F, 1] column, times NAE-DF's ``nae_lr_scale``); 1 elsewhere."""
     inner = predictors.inner_nae(tree)
     factors = jax.tree.map(lambda _: 1.0, inner)
     n_rows = inner.encoder.weight.shape[0]
@@ -339,6 +346,7 @@ def _lr_factors(config: Config, tree):
     if not isinstance(tree, nae_df.NAEDFParams):
         return factors
     scale = config.filter_lr_scale
+    factors = jax.tree.map(lambda f: f * config.nae_lr_scale, factors)
     return tree._replace(nae=factors, noise_head=jax.tree.map(lambda _: scale, tree.noise_head), log_q=scale)
 
 
@@ -453,7 +461,8 @@ def _model_config_dict(mconf: predictors.ModelConfig) -> dict:
 RESUMABLE_CHANGES = ("data", "out", "epochs", "eval_every", "skip_bad")
 # What a run whose config.json predates a field ran with.
 LEGACY_VALUES = {"filter_lr_scale": 1.0, "ema_epochs": 0.0, "aligned_acceleration": False, "nae_start": False,
-                 "orientation_input": False, "feature_lr_scale": 1.0, "norm_first_frame": 0}
+                 "orientation_input": False, "feature_lr_scale": 1.0, "norm_first_frame": 0,
+                 "nae_lr_scale": 1.0}
 
 
 def resume_differences(saved: dict, config: Config) -> list:
@@ -616,7 +625,8 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
     log_path = os.path.join(config.out, "metrics.jsonl")
     if not resumed and os.path.exists(log_path):
         os.remove(log_path)
-    bar = tqdm(total=config.epochs, initial=int(state.epoch), disable=not progress, desc=f"{config.model} {config.object}")
+    bar = tqdm(total=config.epochs, initial=int(state.epoch), disable=not progress,
+               desc=f"{config.model} {config.object}")
     row = {}
 
     def log(row: dict) -> None:

@@ -291,7 +291,8 @@ def test_every_config_field_is_a_flag_with_its_own_help():
 @pytest.mark.parametrize("bad", [{"epochs": 0}, {"epochs": -1, "init_from": "nae.npz"}, {"batch_size": 0},
                                  {"lr": -1e-3}, {"lr": float("nan")}, {"eval_every": 0}, {"l4": "mse"},
                                  {"train_fraction": 0.0}, {"val_fraction": 1.0}, {"position_std": 0.0},
-                                 {"w_filter": -1.0}, {"start_window": 99}])
+                                 {"w_filter": -1.0}, {"start_window": 99}, {"nae_lr_scale": -1.0},
+                                 {"nae_lr_scale": 0.0, "model": "nae"}])
 def test_a_setting_that_cannot_train_is_refused_by_name_before_anything_is_written(synthetic_root, tmp_path, bad):
     out = tmp_path / "run"
     config = train.Config(data=synthetic_root, out=str(out), **bad)
@@ -303,14 +304,14 @@ def test_a_setting_that_cannot_train_is_refused_by_name_before_anything_is_writt
     train.check_config(train.Config(epochs=0, init_from="nae.npz"))  # a fine-tune's starting point only
 
 
-@pytest.mark.parametrize("scale", [100.0, 1.0])
-def test_filter_noise_takes_its_own_learning_rate(scale):
+@pytest.mark.parametrize("scale,nae_scale", [(100.0, 1.0), (1.0, 1.0), (100.0, 0.0), (1.0, 0.25)])
+def test_filter_noise_and_nae_take_their_own_learning_rates(scale, nae_scale):
     """The first AdamW step moves every parameter by lr (unit gradients, bias-corrected): NAE-DF's noise head
-    and log Q by lr × filter_lr_scale, the NAE by lr."""
+    and log Q by lr × filter_lr_scale, the NAE by lr × nae_lr_scale (nothing at 0, weight decay included)."""
     from jaxnae import nae, predictors
 
     config = train.Config(model="nae_df", width=8, layers=1, lr=1e-4, warmup_epochs=0, weight_decay=0.0,
-                          clip_norm=1e9, filter_lr_scale=scale)
+                          clip_norm=1e9, filter_lr_scale=scale, nae_lr_scale=nae_scale)
     params = predictors.init_params(train.model_config(config), jax.random.PRNGKey(0),
                                     nae.Normalizer(jax.numpy.zeros(9), jax.numpy.ones(9)))
     trainable, _ = train._split_norm(params)
@@ -319,7 +320,13 @@ def test_filter_noise_takes_its_own_learning_rate(scale):
     updates, _ = opt.update(grads, opt.init(trainable), trainable)
     np.testing.assert_allclose(updates.log_q, -1e-4 * scale, rtol=1e-4)
     np.testing.assert_allclose(updates.noise_head.weight, -1e-4 * scale, rtol=1e-4)
-    np.testing.assert_allclose(updates.nae.encoder.weight, -1e-4, rtol=1e-4)
+    for leaf in jax.tree.leaves(updates.nae):
+        np.testing.assert_allclose(leaf, -1e-4 * nae_scale, rtol=1e-4)
+    if nae_scale == 0.0:  # held exactly, decoupled decay too
+        decayed = train.make_optimizer(config._replace(weight_decay=0.5), n_train=64)
+        updates, _ = decayed.update(grads, decayed.init(trainable), trainable)
+        assert all(np.all(np.asarray(leaf) == 0.0) for leaf in jax.tree.leaves(updates.nae))
+        assert np.all(np.asarray(updates.log_q) != 0.0)
 
 
 @pytest.mark.parametrize("model", ["nae", "nae_df"])
