@@ -307,10 +307,10 @@ def make_optimizer(config: Config, n_train: int) -> optim.GradientTransformation
     """Global-norm clipping, AdamW on the warm-up + cosine schedule; for NAE-DF the filter's noise parameters
     take ``filter_lr_scale`` times the step and its NAE ``nae_lr_scale`` times (0: the filter alone learns), and
     the encoder's orientation rows ``feature_lr_scale`` times. Adam moves a parameter by about the learning rate
-    per step, so at a fine-tuning rate of 1e-4 a few hundred steps
-    move log Q and the noise head's bias (log-scale quantities of order 1) by a few hundredths: without the
-    factor the "learned" noise stays at its initial value (it did in every NAE-DF file shipped before
-    2026-12-16, session 7); the orientation rows, started at zero, likewise."""
+    per step, so at a fine-tuning rate of 1e-4 a few hundred steps move log Q and the noise head's bias
+    (log-scale quantities of order 1) by a few hundredths: without the factor the "learned" noise stays at its
+    initial value (it did in every NAE-DF file shipped before 2026-12-16, session 7); the orientation rows,
+    started at zero, likewise."""
     steps = steps_per_epoch(config, n_train)
     warmup = config.warmup_epochs * steps
     schedule = optim.warmup_cosine_schedule(config.lr, warmup, max(1, config.epochs * steps - warmup),
