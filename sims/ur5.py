@@ -112,6 +112,9 @@ def basket_centre_offset(arm: ArmConfig) -> float:
 
 
 # --- kinematics ----------------------------------------------------------------------------------------
+FULL = jax.lax.Precision.HIGHEST  # the kinematics' matrix products (see ``fk``)
+
+
 def dh_transform(theta, a, d, alpha):
     """4x4 standard DH transform Rz(theta) Tz(d) Tx(a) Rx(alpha) (works on scalars, any float dtype)."""
     ct, st, ca, sa = jnp.cos(theta), jnp.sin(theta), jnp.cos(alpha), jnp.sin(alpha)
@@ -134,10 +137,14 @@ def base_transform(arm: ArmConfig, dtype=jnp.float32):
 
 
 def fk(q, arm: ArmConfig = ArmConfig()):
-    """Flange pose (DH frame 6) in the world: q (6,) rad -> 4x4. Vmap over q for a batch."""
+    """Flange pose (DH frame 6) in the world: q (6,) rad -> 4x4. Vmap over q for a batch.
+
+    The products are at full float32 precision whatever ``jax_default_matmul_precision`` says: a GPU's
+    default (TF32, 10-bit mantissa) puts the flange of a base 2.6 m from the origin mm off, and the catch
+    scene's home-pose IK then fails its 1e-4 residual."""
     t = base_transform(arm, q.dtype)
     for i in range(6):
-        t = t @ dh_transform(q[i], DH_A[i], DH_D[i], DH_ALPHA[i])
+        t = jnp.matmul(t, dh_transform(q[i], DH_A[i], DH_D[i], DH_ALPHA[i]), precision=FULL)
     return t
 
 
@@ -169,8 +176,8 @@ def ik(q0, centre, axis, arm: ArmConfig = ArmConfig(), iters: int = 30, damping:
 
     def body(q5, _):
         r, j = residual(q5), jac(q5)
-        jjt = j @ j.T + damping**2 * jnp.eye(6, dtype=q5.dtype)
-        dq = -j.T @ jnp.linalg.solve(jjt, r)
+        jjt = jnp.matmul(j, j.T, precision=FULL) + damping**2 * jnp.eye(6, dtype=q5.dtype)
+        dq = -jnp.matmul(j.T, jnp.linalg.solve(jjt, r), precision=FULL)
         dq = dq * jnp.minimum(1.0, max_step / jnp.maximum(jnp.max(jnp.abs(dq)), 1e-12))
         return jnp.clip(q5 + dq, -JOINT_RANGE, JOINT_RANGE), None
 

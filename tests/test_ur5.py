@@ -1,6 +1,7 @@
 """sims.ur5: the MJCF compiles (MuJoCo C and MJX), our DH forward kinematics equals MuJoCo's site poses,
 the published zero pose, and IK <-> FK round trips on random reachable poses."""
 import jax
+import jax.extend
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -123,3 +124,29 @@ def test_servo_tracks_commanded_joint_velocity(model):
     for _ in range(120):
         mujoco.mj_step(model, d)
     np.testing.assert_allclose(d.qvel[5], np.pi, atol=0.02)
+
+
+def test_kinematics_keep_full_precision_under_a_low_default():
+    """FK and IK ask for full-precision products themselves: under a low default matmul precision (a GPU's
+    TF32 default reads as such) every dot in their programs still says HIGHEST. On a GPU a TF32 FK puts the
+    flange of a base 2.6 m out mm off and the catch scene's home-pose IK fails; this CPU cannot show that
+    numerically, so the programs are read."""
+    q = jnp.asarray(np.random.default_rng().uniform(-1, 1, 6), jnp.float32)
+    centre, axis = jnp.array([0.5, 0.1, 1.2]), jnp.array([0.0, 0.0, 1.0])
+
+    def dots(fn, *args):
+        def walk(jaxpr):
+            for eqn in jaxpr.eqns:
+                if eqn.primitive.name == "dot_general":
+                    yield eqn.params["precision"]
+                for sub in jax.extend.core.jaxprs_in_params(eqn.params):
+                    yield from walk(sub)
+        with jax.default_matmul_precision("bfloat16"):
+            return list(walk(jax.make_jaxpr(fn)(*args).jaxpr))
+
+    highest = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
+    for fn, args in ((lambda q: ur5.fk(q, ARM), (q,)), (lambda q: ur5.ik(q, centre, axis, ARM, iters=2), (q,))):
+        got = dots(fn, *args)
+        assert got and all(p == highest for p in got), got
+    # the check can fail: a product left at the default does not say HIGHEST
+    assert dots(lambda q: ur5.fk(q, ARM)[:3, :3] @ q[:3], q)[-1] != highest
