@@ -27,7 +27,8 @@ import sys
 from jaxnae import atomic
 
 LOOP_KEYS = ("align", "max_tilt_deg", "follow", "follow_lead", "joint_accel", "perception_latency",
-             "control_latency", "law_power")
+             "control_latency", "law_power", "basket_depth")
+LOOP_DEFAULTS = {"basket_depth": 0.06}  # m: what a file written before the key existed ran with
 
 
 def mcnemar_exact(only_a: int, only_b: int) -> float:
@@ -99,9 +100,10 @@ def joined(specs_a: list, specs_b: list, prefix: bool = False) -> tuple:
     for sa, sb in zip(specs_a, specs_b):
         ea, eb = load_entry(sa), load_entry(sb)
         for key in ("seed", *(() if prefix else ("n",)), *LOOP_KEYS):
-            if ea.get(key) != eb.get(key):
+            va, vb = (e.get(key, LOOP_DEFAULTS.get(key)) for e in (ea, eb))
+            if va != vb:
                 hint = " (--prefix: their common part)" if key == "n" else ""
-                raise ValueError(f"{sa} and {sb} differ in {key!r} ({ea.get(key)} against {eb.get(key)}): "
+                raise ValueError(f"{sa} and {sb} differ in {key!r} ({va} against {vb}): "
                                  f"not the same worlds under the same loop{hint}")
         n = min(ea["n"], eb["n"])
         out_a += ea["outcomes"][:n]

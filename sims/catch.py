@@ -47,7 +47,9 @@ rewritten (atomically) after every chunk:
 ``outcomes``: ``"success"`` or the cause, world i = fold_in(PRNGKey(seed), i) at position i (files written
 before these keys existed lack ``outcomes`` and ``seed``); ``align``, ``max_tilt_deg``: the basket's pose rule
 of ``--align`` / ``--max-tilt-deg``; ``follow``, ``follow_lead``: its cushioning motion of ``--follow`` /
-``--follow-lead`` (files written before these keys existed lack them: align 0, follow 0).
+``--follow-lead`` (files written before these keys existed lack them: align 0, follow 0); ``joint_accel``,
+``perception_latency``, ``control_latency``, ``law_power``, ``basket_depth``: the robot's limits and basket
+(``--basket-depth``; files without the key: 0.06 m).
 """
 from __future__ import annotations
 
@@ -95,7 +97,8 @@ class CatchConfig(NamedTuple):
     i.e. p = 2). joint_accel: the joint velocity command's acceleration limit, rad/s^2, applied as a UR
     controller's ``speedj(qd, a)`` does, on the leading axis (``limit_acceleration``; inf: none, the
     default). perception_latency, control_latency: frames. latch_lead: s before the interception time at
-    which the target stops moving.
+    which the target stops moving. basket_depth: the basket's floor-to-rim depth, m (``ur5.ArmConfig``'s;
+    the paper gives only the 10 cm radius).
     min_frames: frames observed before a prediction is used. horizon: predicted frames. frames: frames per
     world (1.5 s). ik_iters: IK iterations per frame, from the previous solution and from the arm's joints
     (``ur5.ik_nearest``: the converged one nearest the arm's joints). settle_speed: m/s, "rests".
@@ -117,6 +120,7 @@ class CatchConfig(NamedTuple):
     perception_latency: int = 1
     control_latency: int = 1
     latch_lead: float = 0.05
+    basket_depth: float = ur5.ArmConfig().basket_depth
     min_frames: int = 10
     horizon: int = 120
     frames: int = 180
@@ -187,8 +191,10 @@ HOME_SEED = (-0.33, 0.37, -1.91, 3.53, -1.43, 0.0)  # rad: elbow up, basket up, 
 
 
 def scene_arm(config: CatchConfig = CatchConfig()) -> ur5.ArmConfig:
-    """The arm of the catch scene: its base at ``config.aim_centre + config.base_offset`` (m, z up)."""
-    return ur5.ArmConfig(base_pos=tuple(float(x) for x in np.add(config.aim_centre, config.base_offset)))
+    """The arm of the catch scene: its base at ``config.aim_centre + config.base_offset`` (m, z up), its basket
+    ``config.basket_depth`` deep."""
+    return ur5.ArmConfig(base_pos=tuple(float(x) for x in np.add(config.aim_centre, config.base_offset)),
+                         basket_depth=float(config.basket_depth))
 
 
 def build(name: str, config: CatchConfig = CatchConfig(), ranges: throws.Ranges = throws.Ranges()) -> Scene:
@@ -868,6 +874,8 @@ def add_loop_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--law-power", type=float, default=CatchConfig().law_power, metavar="P",
                     help="velocity law v = tanh(k d^P / 2) v_max (1: d the distance; 2: the paper's literal "
                     "squared distance)")
+    ap.add_argument("--basket-depth", type=float, default=CatchConfig().basket_depth, metavar="M",
+                    help="the basket's depth from floor to rim, m (assumed; the paper gives only its 10 cm radius)")
 
 
 def loop_config(ap: argparse.ArgumentParser, args) -> tuple:
@@ -880,6 +888,8 @@ def loop_config(ap: argparse.ArgumentParser, args) -> tuple:
                  "must be >= 0 frames")
     if not args.law_power > 0.0:
         ap.error(f"--law-power {args.law_power}: must be > 0")
+    if not 0.02 <= args.basket_depth <= 0.2:
+        ap.error(f"--basket-depth {args.basket_depth}: must be in [0.02, 0.2] m")
     if not 0.0 <= args.align <= 1.0:
         ap.error(f"--align {args.align}: must be in [0, 1]")
     if not (0.0 <= args.follow <= CatchConfig().reach_radius and 0.0 <= args.follow_lead <= 0.5):
@@ -888,12 +898,12 @@ def loop_config(ap: argparse.ArgumentParser, args) -> tuple:
     config = CatchConfig(align=args.align, max_tilt=float(np.radians(args.max_tilt_deg)), follow=args.follow,
                          follow_lead=args.follow_lead, joint_accel=args.joint_accel,
                          perception_latency=args.perception_latency, control_latency=args.control_latency,
-                         law_power=args.law_power)
+                         law_power=args.law_power, basket_depth=args.basket_depth)
     pose = {"align": args.align, "max_tilt_deg": args.max_tilt_deg, "follow": args.follow,
             "follow_lead": args.follow_lead,
             "joint_accel": args.joint_accel if np.isfinite(args.joint_accel) else None,
             "perception_latency": args.perception_latency, "control_latency": args.control_latency,
-            "law_power": args.law_power}
+            "law_power": args.law_power, "basket_depth": args.basket_depth}
     return config, pose
 
 

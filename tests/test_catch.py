@@ -354,7 +354,8 @@ def test_cli_keeps_the_part_of_a_run_that_was_stopped(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         catch.main(["--object", "banana", "--predictor", "newton", "--n", "24", "--chunk", "8", "--json", str(out),
                     "--align", "0.5", "--max-tilt-deg", "30", "--follow", "0.12", "--follow-lead", "0.03",
-                    "--joint-accel", "6", "--control-latency", "4", "--perception-latency", "2"])
+                    "--joint-accel", "6", "--control-latency", "4", "--perception-latency", "2",
+                    "--basket-depth", "0.09"])
     got = json.loads(out.read_text())
     # the pose and motion rules reach the loop's config and are kept with the rates
     assert seen["config"].align == 0.5 and seen["config"].max_tilt == pytest.approx(np.radians(30.0))
@@ -366,7 +367,10 @@ def test_cli_keeps_the_part_of_a_run_that_was_stopped(tmp_path, monkeypatch):
         6.0, 4, 2)
     assert (got["newton"]["joint_accel"], got["newton"]["control_latency"], got["newton"]["law_power"]) == (
         6.0, 4, 1.0)
-    for bad in (["--align", "1.5"], ["--follow", "-0.1"], ["--follow", "0.1", "--follow-lead", "2"],
+    # and the basket's depth, which reaches the scene's arm
+    assert seen["config"].basket_depth == 0.09 and got["newton"]["basket_depth"] == 0.09
+    assert catch.scene_arm(seen["config"]).basket_depth == 0.09
+    for bad in (["--basket-depth", "0.01"], ["--align", "1.5"], ["--follow", "-0.1"], ["--follow", "0.1", "--follow-lead", "2"],
                 ["--joint-accel", "0"], ["--control-latency", "-1"], ["--chunk", "0"], ["--n", "0"]):
         with pytest.raises(SystemExit):
             catch.main(["--object", "banana", "--n", "1", "--json", str(tmp_path / "x.json"), *bad])

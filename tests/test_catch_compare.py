@@ -101,8 +101,14 @@ def test_cli_pairs_files_and_refuses_other_worlds(tmp_path, capsys):
     other_loop = write_run(tmp_path / "l6.json", 12, {"nae_df": draws["b12"]}, control_latency=6)
     old = tmp_path / "old.json"
     old.write_text(json.dumps({"nae": {"n": 16, "success_rate": 0.5}}))
+    deeper = write_run(tmp_path / "d10.json", 12, {"nae_df": draws["b12"]}, basket_depth=0.1)
     for a, b, says in ((f"{f12}:nae", f"{f13b}:nae_df", "'seed'"), (f"{f12}:nae", f"{other_loop}:nae_df",
-                       "'control_latency'"), (f"{old}:nae", f"{f12}:nae_df", "no 'outcomes'"),
+                       "'control_latency'"), (f"{f12}:nae", f"{deeper}:nae_df", "'basket_depth'"),
+                       (f"{old}:nae", f"{f12}:nae_df", "no 'outcomes'"),
                        (f"{f12}:svr", f"{f12}:nae_df", "no entry 'svr'")):
         with pytest.raises(SystemExit, match=says):
             catch_compare.main(["--a", a, "--b", b])
+    # a file from before the basket_depth key ran the 6 cm basket: it pairs with one that says 0.06
+    same = write_run(tmp_path / "d06.json", 12, {"nae_df": draws["b12"]}, basket_depth=0.06)
+    catch_compare.main(["--a", f"{f12}:nae", "--b", f"{same}:nae_df", "--json", str(out)])
+    assert json.loads(out.read_text())["n"] == 16
