@@ -6,8 +6,10 @@ Each ``FILE:PREDICTOR`` is an entry of a ``python -m sims.catch --json`` file wh
 per world, written since session 23) says what happened in world i; several after ``--a`` / ``--b`` are joined in
 order, and the i-th of ``--a`` must hold the same worlds as the i-th of ``--b`` (same ``seed`` and ``n``: the
 worlds fold_in(PRNGKey(seed), i) are then the same throws; the loop settings must agree too; ``--prefix``
-compares a pair of different ``n``, such as two runs still going, on its common first worlds). Printed and
-written:
+compares a pair of different ``n``, such as two runs still going, on its common first worlds;
+``--loops-differ`` lets the loop settings differ, to compare two baskets or robots under one predictor: the
+throws depend on the seed and i only, never on those settings, and the settings that differ are written
+under ``loops_differ``). Printed and written:
 
 - ``paired``: worlds both caught, only A, only B, neither, and the exact McNemar p (two-sided binomial test
   on the worlds caught by one only): the test of the same throws under two predictors;
@@ -90,25 +92,28 @@ def load_entry(spec: str) -> dict:
     return entry
 
 
-def joined(specs_a: list, specs_b: list, prefix: bool = False) -> tuple:
-    """Outcome lists of A and B joined over the pairs (the i-th of each must be the same worlds). ``prefix``:
-    a pair of different ``n`` (a run still going, or stopped) is compared on its first min(n) worlds, which
-    are the same throws (world i depends on the seed and i only)."""
+def joined(specs_a: list, specs_b: list, prefix: bool = False, loops_differ: bool = False) -> tuple:
+    """(outcome list of A, of B, {loop key: [A's, B's]} where they differ), joined over the pairs (the i-th
+    of each must be the same worlds). ``prefix``: a pair of different ``n`` (a run still going, or stopped)
+    is compared on its first min(n) worlds, which are the same throws (world i depends on the seed and i
+    only). ``loops_differ``: the pairs may differ in ``LOOP_KEYS`` (refused otherwise)."""
     if len(specs_a) != len(specs_b):
         raise ValueError(f"{len(specs_a)} entries for A against {len(specs_b)} for B: pair them one to one")
-    out_a, out_b = [], []
+    out_a, out_b, differ = [], [], {}
     for sa, sb in zip(specs_a, specs_b):
         ea, eb = load_entry(sa), load_entry(sb)
         for key in ("seed", *(() if prefix else ("n",)), *LOOP_KEYS):
             va, vb = (e.get(key, LOOP_DEFAULTS.get(key)) for e in (ea, eb))
-            if va != vb:
+            if va != vb and loops_differ and key in LOOP_KEYS:
+                differ[key] = [va, vb]
+            elif va != vb:
                 hint = " (--prefix: their common part)" if key == "n" else ""
                 raise ValueError(f"{sa} and {sb} differ in {key!r} ({va} against {vb}): "
                                  f"not the same worlds under the same loop{hint}")
         n = min(ea["n"], eb["n"])
         out_a += ea["outcomes"][:n]
         out_b += eb["outcomes"][:n]
-    return out_a, out_b
+    return out_a, out_b, differ
 
 
 def main(argv=None) -> None:
@@ -118,17 +123,22 @@ def main(argv=None) -> None:
     ap.add_argument("--b", nargs="+", required=True, metavar="FILE:PREDICTOR")
     ap.add_argument("--prefix", action="store_true",
                     help="compare a pair of different n on its first min(n) worlds (a run still going)")
+    ap.add_argument("--loops-differ", action="store_true",
+                    help="allow other loop settings (basket, robot limits) on the same worlds, e.g. one predictor "
+                    "under two baskets")
     ap.add_argument("--json", help="also write the result here (atomically)")
     args = ap.parse_args(argv)
     try:
-        out_a, out_b = joined(args.a, args.b, prefix=args.prefix)
+        out_a, out_b, differ = joined(args.a, args.b, prefix=args.prefix, loops_differ=args.loops_differ)
     except (ValueError, OSError, json.JSONDecodeError) as e:
         sys.exit(f"catch_compare: {e}")
-    result = {"a": args.a, "b": args.b, **compare(out_a, out_b)}
+    result = {"a": args.a, "b": args.b, **compare(out_a, out_b), **({"loops_differ": differ} if differ else {})}
     p, u = result["paired"], result["unpaired"]
     print(f"n = {result['n']} worlds: both {p['both']}, only A {p['only_a']}, only B {p['only_b']}, "
           f"neither {p['neither']}; McNemar p = {p['mcnemar_p']:.3g}")
     print(f"A {u['a'][0]}/{u['a'][1]}, B {u['b'][0]}/{u['b'][1]}; Fisher p = {u['fisher_p']:.3g}")
+    if differ:
+        print("loop settings A / B:", ", ".join(f"{k} {a} / {b}" for k, (a, b) in differ.items()))
     if args.json:
         atomic.write_json(args.json, result)
 

@@ -108,6 +108,12 @@ def test_cli_pairs_files_and_refuses_other_worlds(tmp_path, capsys):
                        (f"{f12}:svr", f"{f12}:nae_df", "no entry 'svr'")):
         with pytest.raises(SystemExit, match=says):
             catch_compare.main(["--a", a, "--b", b])
+    # one predictor under two baskets on the same worlds, when asked: the settings that differ are written
+    catch_compare.main(["--a", f"{f12}:nae_df", "--b", f"{deeper}:nae_df", "--loops-differ", "--json", str(out)])
+    got = json.loads(out.read_text())
+    assert got["loops_differ"] == {"basket_depth": [0.06, 0.1]} and got["paired"]["only_a"] == 0
+    with pytest.raises(SystemExit, match="'seed'"):  # but never other worlds
+        catch_compare.main(["--a", f"{f12}:nae", "--b", f"{f13b}:nae_df", "--loops-differ"])
     # a file from before the basket_depth key ran the 6 cm basket: it pairs with one that says 0.06
     same = write_run(tmp_path / "d06.json", 12, {"nae_df": draws["b12"]}, basket_depth=0.06)
     catch_compare.main(["--a", f"{f12}:nae", "--b", f"{same}:nae_df", "--json", str(out)])
