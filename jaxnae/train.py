@@ -7,8 +7,9 @@ epoch e is ``fold_in(seed key, e)``, so a run resumed from its last checkpoint e
 as one that was never interrupted.
 
 Written to ``--out``: ``metrics.jsonl`` (one line per epoch; epoch 0 is the starting point of a fine-tune),
-``last.npz`` (everything needed to resume), ``best.npz`` (parameters with the best validation Leading Time:
-the moving average of the parameters with ``--ema-epochs``) and ``config.json``.
+``last.npz`` (everything needed to resume), ``best.npz`` (parameters with the best validation Leading Time
+from epoch ``--best-from-epoch`` on: the moving average of the parameters with ``--ema-epochs``) and
+``config.json``.
 """
 
 from __future__ import annotations
@@ -87,6 +88,7 @@ class Config(NamedTuple):
     val_fraction: float = 0.1
     train_fraction: float = 1.0
     eval_every: int = 10
+    best_from_epoch: int = 0
     init_from: str = ""
     skip_bad: bool = False
     sim_throws: int = 512
@@ -150,6 +152,8 @@ FIELD_HELP = {
     "val_fraction": "share of each object's throws held out for validation",
     "train_fraction": "share of the train split used (seeded by --split-seed; e.g. 0.1 to fine-tune)",
     "eval_every": "epochs between validation Leading Time evaluations",
+    "best_from_epoch": "best.npz is chosen among the validations of this epoch and later (0: any, a fine-tune's "
+                       "untrained start included; every validation is logged either way)",
     "init_from": "a checkpoint whose NAE weights start this run (NAE for NAE-DF; an NAE-DF file: all weights)",
     "skip_bad": "skip bad dataset files (missing key, wrong shape, non-finite value, too short; listed) instead of "
                 "stopping",
@@ -180,7 +184,7 @@ def check_config(config: Config) -> None:
     """Raise ValueError naming the first setting that cannot train (before anything is loaded or written)."""
     predictors.check_model_config(model_config(config))
     at_least = {"batch_size": 1, "width": 1, "layers": 1, "splits": 1, "eval_every": 1, "warmup_epochs": 0,
-                "sim_throws": 1, "norm_first_frame": 0}
+                "sim_throws": 1, "norm_first_frame": 0, "best_from_epoch": 0}
     positive = ("lr", "filter_lr_scale", "feature_lr_scale", "clip_norm", "scale_position", "scale_velocity",
                 "scale_acceleration", "position_std", "init_q_std_position", "init_q_std_velocity",
                 "init_q_std_acceleration", "init_r_std")
@@ -193,6 +197,9 @@ def check_config(config: Config) -> None:
                         "point is validated and kept as best.npz)")
     problems += [f"{k} = {values[k]}: must be > 0" for k in positive if not values[k] > 0]
     problems += [f"{k} = {values[k]}: must be >= 0" for k in non_negative if not values[k] >= 0]
+    if config.best_from_epoch > config.epochs:
+        problems.append(f"best_from_epoch = {config.best_from_epoch}: after the last epoch ({config.epochs}), so no "
+                        "best.npz would be written")
     if config.nae_lr_scale != 1.0 and config.model != "nae_df":
         problems.append(f"nae_lr_scale = {config.nae_lr_scale}: only NAE-DF has parameters beside the NAE's (use 1 "
                         "with --model nae)")
@@ -462,7 +469,7 @@ RESUMABLE_CHANGES = ("data", "out", "epochs", "eval_every", "skip_bad")
 # What a run whose config.json predates a field ran with.
 LEGACY_VALUES = {"filter_lr_scale": 1.0, "ema_epochs": 0.0, "aligned_acceleration": False, "nae_start": False,
                  "orientation_input": False, "feature_lr_scale": 1.0, "norm_first_frame": 0,
-                 "nae_lr_scale": 1.0}
+                 "nae_lr_scale": 1.0, "best_from_epoch": 0}
 
 
 def resume_differences(saved: dict, config: Config) -> list:
@@ -637,7 +644,7 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
         """Add the validation Leading Times of ``state`` to ``row``; returns the best so far (best.npz written)."""
         params = sharding.to_host(evaluated_params(config, state))
         row.update(validation_leading_time(params, mconf, val_ds.trajectories))
-        if row["val_leading_time_s"] <= best["val_leading_time_s"]:
+        if row["epoch"] < config.best_from_epoch or row["val_leading_time_s"] <= best["val_leading_time_s"]:
             return best
         best = {"val_leading_time_s": row["val_leading_time_s"],
                 "val_leading_time_stay_s": row["val_leading_time_stay_s"], "epoch": row["epoch"]}

@@ -292,7 +292,8 @@ def test_every_config_field_is_a_flag_with_its_own_help():
                                  {"lr": -1e-3}, {"lr": float("nan")}, {"eval_every": 0}, {"l4": "mse"},
                                  {"train_fraction": 0.0}, {"val_fraction": 1.0}, {"position_std": 0.0},
                                  {"w_filter": -1.0}, {"start_window": 99}, {"nae_lr_scale": -1.0},
-                                 {"nae_lr_scale": 0.0, "model": "nae"}])
+                                 {"nae_lr_scale": 0.0, "model": "nae"}, {"best_from_epoch": -1},
+                                 {"best_from_epoch": 301}])
 def test_a_setting_that_cannot_train_is_refused_by_name_before_anything_is_written(synthetic_root, tmp_path, bad):
     out = tmp_path / "run"
     config = train.Config(data=synthetic_root, out=str(out), **bad)
@@ -393,6 +394,25 @@ def test_fine_tune_logs_its_start_and_keeps_the_parameter_average(synthetic_root
         np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-6)
     assert not all(np.allclose(np.asarray(g), np.asarray(x), atol=1e-6)
                    for g, x in zip(jax.tree.leaves(best), jax.tree.leaves(state.params)))
+
+
+@pytest.mark.parametrize("best_from", [0, 2])
+def test_best_file_is_chosen_from_the_epoch_asked_for(synthetic_root, tmp_path, monkeypatch, best_from):
+    """A fine-tune whose validations fall after its start (epoch 0 scores highest): best.npz is the start with
+    --best-from-epoch 0 and the best of epochs >= 2 (here 2, the highest of those) with 2; every validation is
+    logged either way. The first hit is replaced by a fixed falling sequence, so that the choice is known."""
+    base = dict(data=synthetic_root, object="Banana", model="nae", width=16, layers=1, splits=1, lr=3e-3,
+                warmup_epochs=0, batch_size=64)
+    train.run(train.Config(**base, out=str(tmp_path / "src"), epochs=1, eval_every=1000), progress=False)
+    scores = iter([0.5, 0.4, 0.35, 0.3])  # epochs 0..3, falling
+    monkeypatch.setattr(train, "validation_leading_time",
+                        lambda *a: {"val_leading_time_s": next(scores), "val_leading_time_stay_s": 0.0})
+    out = tmp_path / f"tune{best_from}"
+    train.run(train.Config(**base, out=str(out), epochs=3, eval_every=1, best_from_epoch=best_from,
+                           init_from=str(tmp_path / "src" / "best.npz")), progress=False)
+    rows = [json.loads(line) for line in open(out / "metrics.jsonl")]
+    assert [r["val_leading_time_s"] for r in rows] == [0.5, 0.4, 0.35, 0.3]
+    assert train.load_params(str(out / "best.npz"))[2]["epoch"] == (0 if best_from == 0 else 2)
 
 
 def test_resume_refuses_other_settings_and_knows_what_older_runs_ran_with():
