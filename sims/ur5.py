@@ -106,8 +106,9 @@ class ArmConfig(NamedTuple):
 
 
 def basket_centre_offset(arm: ArmConfig) -> float:
-    """Distance from the flange (DH frame 6) to the basket's catch point along the flange z axis, m:
-    half-way between the floor's top face and the rim."""
+    """Distance from the flange (DH frame 6) to the basket's catch point along the flange z axis, m: half the
+    depth above the floor's underside plus 4 mm, i.e. 4 mm below half-way between the floor's top face (8 mm
+    above its underside, ``basket_geoms``) and the rim."""
     return arm.basket_stem + 0.004 + 0.5 * arm.basket_depth
 
 

@@ -370,7 +370,8 @@ def test_cli_keeps_the_part_of_a_run_that_was_stopped(tmp_path, monkeypatch):
     # and the basket's depth, which reaches the scene's arm
     assert seen["config"].basket_depth == 0.09 and got["newton"]["basket_depth"] == 0.09
     assert catch.scene_arm(seen["config"]).basket_depth == 0.09
-    for bad in (["--basket-depth", "0.01"], ["--align", "1.5"], ["--follow", "-0.1"], ["--follow", "0.1", "--follow-lead", "2"],
+    for bad in (["--basket-depth", "0.01"], ["--align", "1.5"], ["--follow", "-0.1"],
+                ["--follow", "0.1", "--follow-lead", "2"],
                 ["--joint-accel", "0"], ["--control-latency", "-1"], ["--chunk", "0"], ["--n", "0"]):
         with pytest.raises(SystemExit):
             catch.main(["--object", "banana", "--n", "1", "--json", str(tmp_path / "x.json"), *bad])

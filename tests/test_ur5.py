@@ -150,3 +150,30 @@ def test_kinematics_keep_full_precision_under_a_low_default():
         assert got and all(p == highest for p in got), got
     # the check can fail: a product left at the default does not say HIGHEST
     assert dots(lambda q: ur5.fk(q, ARM)[:3, :3] @ q[:3], q)[-1] != highest
+
+
+def test_basket_depth_moves_the_rim_and_the_catch_point():
+    """``basket_depth`` (``--basket-depth`` of the catch loop) is what MuJoCo builds: in the compiled model the
+    rim's line lies that far above the floor's top face, and a deeper basket moves the catch point out by
+    half the change (it stays 4 mm below half way, as it always was)."""
+    depths = np.random.default_rng().uniform(0.04, 0.15, 2)
+    heights = []
+    for depth in depths:
+        arm = ur5.ArmConfig(basket_depth=float(depth))
+        m = mujoco.MjModel.from_xml_string(ur5.mjcf(arm))
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        basket = m.body("basket").id
+        rot, origin = d.xmat[basket].reshape(3, 3), d.xpos[basket]  # its z: the opening's direction
+
+        def local_z(world):
+            return float((rot.T @ (np.asarray(world) - origin))[2])
+
+        floor = m.geom("basket_floor").id
+        floor_top = local_z(d.geom_xpos[floor]) + m.geom_size[floor][1]
+        # a rim capsule thicker than 7 mm grows outwards and down: its axis plus that growth is the rim's line
+        rim = max(local_z(d.geom_xpos[m.geom(f"basket_rim{k}").id]) for k in range(arm.wall_capsules))
+        assert rim + (arm.wall_radius - ur5.INNER_WALL) - floor_top == pytest.approx(depth, abs=1e-6)
+        heights.append(local_z(d.site_xpos[m.site("basket_centre").id]) - floor_top)
+    assert heights[1] - heights[0] == pytest.approx(0.5 * (depths[1] - depths[0]), abs=1e-6)
+    assert heights[0] == pytest.approx(0.5 * depths[0] - 0.004, abs=1e-6)

@@ -27,7 +27,8 @@ lane() {
   done
 }
 for p in $PREDICTORS; do
-  ROBOT="$ROBOT" TAG="$TAG" CKPTS="$CKPTS" OBJECTS="$OBJECTS" BANANA="${BANANA-banana}" timeout $T bash -c "$(declare -f lane); lane $p" &
+  ROBOT="$ROBOT" TAG="$TAG" CKPTS="$CKPTS" OBJECTS="$OBJECTS" BANANA="${BANANA-banana}" \
+    timeout $T bash -c "$(declare -f lane); lane $p" &
 done
 wait
 tail -qn 1 $OUT/catch/*.log | cut -c1-300
