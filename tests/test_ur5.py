@@ -134,7 +134,7 @@ def test_kinematics_keep_full_precision_under_a_low_default():
     q = jnp.asarray(np.random.default_rng().uniform(-1, 1, 6), jnp.float32)
     centre, axis = jnp.array([0.5, 0.1, 1.2]), jnp.array([0.0, 0.0, 1.0])
 
-    def dots(fn, *args):
+    def dots(fn, x):
         def walk(jaxpr):
             for eqn in jaxpr.eqns:
                 if eqn.primitive.name == "dot_general":
@@ -142,11 +142,11 @@ def test_kinematics_keep_full_precision_under_a_low_default():
                 for sub in jax.extend.core.jaxprs_in_params(eqn.params):
                     yield from walk(sub)
         with jax.default_matmul_precision("bfloat16"):
-            return list(walk(jax.make_jaxpr(fn)(*args).jaxpr))
+            return list(walk(jax.make_jaxpr(fn)(x).jaxpr))
 
     highest = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
-    for fn, args in ((lambda q: ur5.fk(q, ARM), (q,)), (lambda q: ur5.ik(q, centre, axis, ARM, iters=2), (q,))):
-        got = dots(fn, *args)
+    for fn in (lambda q: ur5.fk(q, ARM), lambda q: ur5.ik(q, centre, axis, ARM, iters=2)):
+        got = dots(fn, q)
         assert got and all(p == highest for p in got), got
     # the check can fail: a product left at the default does not say HIGHEST
     assert dots(lambda q: ur5.fk(q, ARM)[:3, :3] @ q[:3], q)[-1] != highest
