@@ -49,7 +49,8 @@ before these keys existed lack ``outcomes`` and ``seed``); ``align``, ``max_tilt
 of ``--align`` / ``--max-tilt-deg``; ``follow``, ``follow_lead``: its cushioning motion of ``--follow`` /
 ``--follow-lead`` (files written before these keys existed lack them: align 0, follow 0); ``joint_accel``,
 ``perception_latency``, ``control_latency``, ``law_power``, ``basket_depth``: the robot's limits and basket
-(``--basket-depth``; files without the key: 0.06 m).
+(``--basket-depth``; files without the key: 0.06 m); ``net_stiffness``, ``net_damping``, ``net_friction``: the net's
+contact (``--net-*``; files without the keys: 1000 s^-2, 100 s^-1, 1).
 """
 from __future__ import annotations
 
@@ -98,7 +99,9 @@ class CatchConfig(NamedTuple):
     controller's ``speedj(qd, a)`` does, on the leading axis (``limit_acceleration``; inf: none, the
     default). perception_latency, control_latency: frames. latch_lead: s before the interception time at
     which the target stops moving. basket_depth: the basket's floor-to-rim depth, m (``ur5.ArmConfig``'s;
-    the paper gives only the 10 cm radius).
+    the paper gives only the 10 cm radius). net_stiffness (s^-2), net_damping (s^-1), net_friction: the net's
+    contact, MuJoCo's direct-form solref (-net_stiffness, -net_damping) and its tangential friction
+    (``ur5.ArmConfig.net_solref`` / ``net_friction``; all three assumed).
     min_frames: frames observed before a prediction is used. horizon: predicted frames. frames: frames per
     world (1.5 s). ik_iters: IK iterations per frame, from the previous solution and from the arm's joints
     (``ur5.ik_nearest``: the converged one nearest the arm's joints). settle_speed: m/s, "rests".
@@ -121,6 +124,9 @@ class CatchConfig(NamedTuple):
     control_latency: int = 1
     latch_lead: float = 0.05
     basket_depth: float = ur5.ArmConfig().basket_depth
+    net_stiffness: float = -ur5.ArmConfig().net_solref[0]
+    net_damping: float = -ur5.ArmConfig().net_solref[1]
+    net_friction: float = ur5.ArmConfig().net_friction[0]
     min_frames: int = 10
     horizon: int = 120
     frames: int = 180
@@ -192,9 +198,12 @@ HOME_SEED = (-0.33, 0.37, -1.91, 3.53, -1.43, 0.0)  # rad: elbow up, basket up, 
 
 def scene_arm(config: CatchConfig = CatchConfig()) -> ur5.ArmConfig:
     """The arm of the catch scene: its base at ``config.aim_centre + config.base_offset`` (m, z up), its basket
-    ``config.basket_depth`` deep."""
+    ``config.basket_depth`` deep, its net's contact ``config.net_*``."""
+    default = ur5.ArmConfig()
     return ur5.ArmConfig(base_pos=tuple(float(x) for x in np.add(config.aim_centre, config.base_offset)),
-                         basket_depth=float(config.basket_depth))
+                         basket_depth=float(config.basket_depth),
+                         net_solref=(-float(config.net_stiffness), -float(config.net_damping)),
+                         net_friction=(float(config.net_friction), *default.net_friction[1:]))
 
 
 def build(name: str, config: CatchConfig = CatchConfig(), ranges: throws.Ranges = throws.Ranges()) -> Scene:
@@ -876,6 +885,12 @@ def add_loop_args(ap: argparse.ArgumentParser) -> None:
                     "squared distance)")
     ap.add_argument("--basket-depth", type=float, default=CatchConfig().basket_depth, metavar="M",
                     help="the basket's depth from floor to rim, m (assumed; the paper gives only its 10 cm radius)")
+    ap.add_argument("--net-stiffness", type=float, default=CatchConfig().net_stiffness, metavar="S^-2",
+                    help="the net's contact stiffness (MuJoCo direct-form solref, per unit mass; assumed)")
+    ap.add_argument("--net-damping", type=float, default=CatchConfig().net_damping, metavar="S^-1",
+                    help="the net's contact damping (MuJoCo direct-form solref, per unit mass; assumed)")
+    ap.add_argument("--net-friction", type=float, default=CatchConfig().net_friction, metavar="MU",
+                    help="the net's tangential friction coefficient (assumed)")
 
 
 def loop_config(ap: argparse.ArgumentParser, args) -> tuple:
@@ -890,6 +905,10 @@ def loop_config(ap: argparse.ArgumentParser, args) -> tuple:
         ap.error(f"--law-power {args.law_power}: must be > 0")
     if not 0.02 <= args.basket_depth <= 0.2:
         ap.error(f"--basket-depth {args.basket_depth}: must be in [0.02, 0.2] m")
+    for flag, value in (("--net-stiffness", args.net_stiffness), ("--net-damping", args.net_damping),
+                        ("--net-friction", args.net_friction)):
+        if not (np.isfinite(value) and value > 0.0):
+            ap.error(f"{flag} {value}: must be a finite number > 0")
     if not 0.0 <= args.align <= 1.0:
         ap.error(f"--align {args.align}: must be in [0, 1]")
     if not (0.0 <= args.follow <= CatchConfig().reach_radius and 0.0 <= args.follow_lead <= 0.5):
@@ -898,12 +917,14 @@ def loop_config(ap: argparse.ArgumentParser, args) -> tuple:
     config = CatchConfig(align=args.align, max_tilt=float(np.radians(args.max_tilt_deg)), follow=args.follow,
                          follow_lead=args.follow_lead, joint_accel=args.joint_accel,
                          perception_latency=args.perception_latency, control_latency=args.control_latency,
-                         law_power=args.law_power, basket_depth=args.basket_depth)
+                         law_power=args.law_power, basket_depth=args.basket_depth,
+                         net_stiffness=args.net_stiffness, net_damping=args.net_damping, net_friction=args.net_friction)
     pose = {"align": args.align, "max_tilt_deg": args.max_tilt_deg, "follow": args.follow,
             "follow_lead": args.follow_lead,
             "joint_accel": args.joint_accel if np.isfinite(args.joint_accel) else None,
             "perception_latency": args.perception_latency, "control_latency": args.control_latency,
-            "law_power": args.law_power, "basket_depth": args.basket_depth}
+            "law_power": args.law_power, "basket_depth": args.basket_depth, "net_stiffness": args.net_stiffness,
+            "net_damping": args.net_damping, "net_friction": args.net_friction}
     return config, pose
 
 

@@ -8,6 +8,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
@@ -355,7 +356,8 @@ def test_cli_keeps_the_part_of_a_run_that_was_stopped(tmp_path, monkeypatch):
         catch.main(["--object", "banana", "--predictor", "newton", "--n", "24", "--chunk", "8", "--json", str(out),
                     "--align", "0.5", "--max-tilt-deg", "30", "--follow", "0.12", "--follow-lead", "0.03",
                     "--joint-accel", "6", "--control-latency", "4", "--perception-latency", "2",
-                    "--basket-depth", "0.09"])
+                    "--basket-depth", "0.09", "--net-stiffness", "700", "--net-damping", "160",
+                    "--net-friction", "1.3"])
     got = json.loads(out.read_text())
     # the pose and motion rules reach the loop's config and are kept with the rates
     assert seen["config"].align == 0.5 and seen["config"].max_tilt == pytest.approx(np.radians(30.0))
@@ -370,7 +372,17 @@ def test_cli_keeps_the_part_of_a_run_that_was_stopped(tmp_path, monkeypatch):
     # and the basket's depth, which reaches the scene's arm
     assert seen["config"].basket_depth == 0.09 and got["newton"]["basket_depth"] == 0.09
     assert catch.scene_arm(seen["config"]).basket_depth == 0.09
-    for bad in (["--basket-depth", "0.01"], ["--align", "1.5"], ["--follow", "-0.1"],
+    # and the net's contact, which reaches the compiled model's basket geoms (and nothing else of theirs)
+    assert (got["newton"]["net_stiffness"], got["newton"]["net_damping"], got["newton"]["net_friction"]) == (
+        700.0, 160.0, 1.3)
+    arm = catch.scene_arm(seen["config"])
+    m = mujoco.MjModel.from_xml_string(catch.scene_mjcf("banana", arm))
+    net = [g for g in range(m.ngeom) if m.geom(g).name.startswith("basket")]
+    assert len(net) > 2 * arm.wall_capsules
+    np.testing.assert_allclose(m.geom_solref[net], np.tile([-700.0, -160.0], (len(net), 1)))
+    np.testing.assert_allclose(m.geom_friction[net], np.tile([1.3, *ur5.ArmConfig().net_friction[1:]], (len(net), 1)))
+    for bad in (["--basket-depth", "0.01"], ["--net-damping", "0"], ["--net-stiffness", "nan"],
+                ["--net-friction", "-1"], ["--align", "1.5"], ["--follow", "-0.1"],
                 ["--follow", "0.1", "--follow-lead", "2"],
                 ["--joint-accel", "0"], ["--control-latency", "-1"], ["--chunk", "0"], ["--n", "0"]):
         with pytest.raises(SystemExit):
