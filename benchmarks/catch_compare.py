@@ -30,8 +30,10 @@ from jaxnae import atomic
 
 LOOP_KEYS = ("align", "max_tilt_deg", "follow", "follow_lead", "joint_accel", "perception_latency",
              "control_latency", "law_power", "basket_depth", "net_stiffness", "net_damping", "net_friction")
-# what a file written before the key existed ran with (m, s^-2, s^-1, 1)
-LOOP_DEFAULTS = {"basket_depth": 0.06, "net_stiffness": 1000.0, "net_damping": 100.0, "net_friction": 1.0}
+# what a file written before the key existed ran with (the fixed opening, no cushioning, the 6 cm basket and
+# the stiffer net of before 2026-12-22: m, s^-2, s^-1, 1)
+LOOP_DEFAULTS = {"align": 0.0, "follow": 0.0, "follow_lead": 0.0, "basket_depth": 0.06, "net_stiffness": 1000.0,
+                 "net_damping": 100.0, "net_friction": 1.0}
 
 
 def mcnemar_exact(only_a: int, only_b: int) -> float:

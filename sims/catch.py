@@ -31,6 +31,11 @@ reach the catch height (drag-free, ``catchable_release``, or as flown with drag,
 Latencies (assumed; the paper states none): perception 1 frame (8.3 ms: mocap processing and transport),
 control 1 frame (8.3 ms: one 125 Hz UR servo cycle), so a command acts on data 16.7 ms old.
 
+Basket (assumed; the paper gives only its 10 cm radius): a soft net 10 cm deep (``sims.ur5``), its opening
+turned to face the predicted arrival (``align`` 1). The defaults before 2026-12-22 were a 6 cm basket, a
+stiffer net and the paper's fixed opening: ``--basket-depth 0.06 --net-stiffness 1000 --align 0`` reproduces
+the results made with them.
+
 Outcome per world: ``success`` = the object rests in the basket at the end (inside the cup, speed
 < 0.5 m/s); otherwise the first cause that applies: ``unreachable`` (the predictor never gave an
 interception in the reachable disc), ``bounced_out`` (the object was inside the cup and left it),
@@ -89,7 +94,8 @@ class CatchConfig(NamedTuple):
     unreachable (the arm's IK converges on ~99% of the ball of 0.3 m, measured). base_offset: (3,) the
     arm's base from the aim centre, m. tilt: the basket's opening tilted from vertical towards the thrower,
     rad. align: the fraction of the way the opening turns from that fixed tilt to face the predicted arrival
-    direction at the interception point (0: fixed; the paper's robot optimised position only), capped at
+    direction at the interception point (1, the default: all the way; 0: fixed, the paper's robot, which
+    optimised position only), capped at
     max_tilt from vertical, rad (``opening_axis``). follow: a cushioning motion, m: from ``follow_lead`` s
     before the predicted arrival the arm is sent ``follow`` m past the interception point along the
     predicted arrival velocity's horizontal direction, so that the basket moves with the object as it
@@ -112,7 +118,7 @@ class CatchConfig(NamedTuple):
     reach_radius: float = 0.3
     base_offset: tuple = (0.4, 0.0, -0.5)
     tilt: float = float(np.radians(25.0))
-    align: float = 0.0
+    align: float = 1.0
     max_tilt: float = float(np.radians(45.0))
     follow: float = 0.0
     follow_lead: float = 0.0
@@ -865,7 +871,7 @@ def add_loop_args(ap: argparse.ArgumentParser) -> None:
     """The command-line flags of the basket's pose and motion rules and the robot's limits (``loop_config``)."""
     ap.add_argument("--align", type=float, default=CatchConfig().align,
                     help="turn the basket's opening this fraction of the way to face the predicted arrival "
-                    "direction (0: the fixed tilt)")
+                    "direction (0: the fixed tilt, the paper's)")
     ap.add_argument("--max-tilt-deg", type=float, default=float(np.degrees(CatchConfig().max_tilt)),
                     help="the aligned opening leans at most this far from vertical, degrees")
     ap.add_argument("--follow", type=float, default=CatchConfig().follow, metavar="M",

@@ -35,9 +35,11 @@ MJX collides capsule-capsule, capsule/ellipsoid/sphere/cylinder-cylinder, so eve
 
 It is modelled as a *net* (assumption; the paper gives only the 10 cm radius): its geoms have contact
 priority, so that the net's own parameters (``ArmConfig.net_*``) make every contact, not a mix with the
-object's. A net is soft and lossy: solref = (-1000, -100) in MuJoCo's direct form (stiffness 1000 s^-2, a
-static sag of ~1 cm under any object's weight; damping 100 s^-1, a damping ratio of ~1.6, overdamped so
-the net does not spring the object back out). Such a net gives: a 6 m/s object sinks 2-5 cm into it (a
+object's. A net is soft and lossy: solref = (-350, -100) in MuJoCo's direct form (stiffness 350 s^-2, a
+static sag of ~2.8 cm under any object's weight; damping 100 s^-1, a damping ratio of ~2.7, overdamped so
+the net does not spring the object back out; a stiffer net of 1000 s^-2, the default before 2026-12-22,
+threw back 2-3 times as many bananas: ``docs/catching.md``, "The soft, deep basket"). The impact's depth is
+set by the damping, not the stiffness: a 6 m/s object sinks 2-5 cm into it (a
 net's deflection), so the collision solids behind the net's surface are thick enough that the contact
 normal never flips: a 5 cm floor and 24 overlapping 2 cm wall/rim capsules that grow outwards from the
 surface a 7 mm capsule has (12 x 7 mm capsules left 3-4 cm gaps between the wall capsules, through which a
@@ -91,14 +93,14 @@ class ArmConfig(NamedTuple):
     kv: tuple = (500.0, 500.0, 150.0, 10.0, 10.0, 10.0)
     armature: tuple = (0.4, 0.4, 0.2, 0.05, 0.05, 0.05)
     basket_radius: float = 0.10
-    basket_depth: float = 0.06
+    basket_depth: float = 0.10
     basket_stem: float = 0.03
     basket_mass: float = 0.15
     wall_capsules: int = 24
     wall_radius: float = 0.02
     floor_radius: float = 0.085
     floor_thickness: float = 0.05
-    net_solref: tuple = (-1000.0, -100.0)
+    net_solref: tuple = (-350.0, -100.0)
     net_solimp: tuple = (0.9, 0.95, 0.001, 0.5, 2.0)
     net_friction: tuple = (1.0, 0.02, 0.01)
     net_condim: int = 6

@@ -118,3 +118,13 @@ def test_cli_pairs_files_and_refuses_other_worlds(tmp_path, capsys):
     same = write_run(tmp_path / "d06.json", 12, {"nae_df": draws["b12"]}, basket_depth=0.06)
     catch_compare.main(["--a", f"{f12}:nae", "--b", f"{same}:nae_df", "--json", str(out)])
     assert json.loads(out.read_text())["n"] == 16
+    # and the fixed opening and the stiffer net of before 2026-12-22: not the worlds of today's defaults
+    today = {"align": catch.CatchConfig().align, "net_stiffness": catch.CatchConfig().net_stiffness}
+    assert today["align"] != 0.0 and today["net_stiffness"] != 1000.0
+    before = write_run(tmp_path / "before.json", 12, {"nae_df": draws["b12"]}, align=0.0, net_stiffness=1000.0)
+    catch_compare.main(["--a", f"{f12}:nae", "--b", f"{before}:nae_df", "--json", str(out)])
+    assert json.loads(out.read_text())["n"] == 16
+    for key, value in today.items():
+        now = write_run(tmp_path / f"now_{key}.json", 12, {"nae_df": draws["b12"]}, **{key: value})
+        with pytest.raises(SystemExit, match=repr(key)):
+            catch_compare.main(["--a", f"{f12}:nae", "--b", f"{now}:nae_df"])
