@@ -35,14 +35,15 @@ MJX collides capsule-capsule, capsule/ellipsoid/sphere/cylinder-cylinder, so eve
 
 It is modelled as a *net* (assumption; the paper gives only the 10 cm radius): its geoms have contact
 priority, so that the net's own parameters (``ArmConfig.net_*``) make every contact, not a mix with the
-object's. A net is soft and lossy: solref = (-350, -100) in MuJoCo's direct form (stiffness 350 s^-2, a
-static sag of ~2.8 cm under any object's weight; damping 100 s^-1, a damping ratio of ~2.7, overdamped so
-the net does not spring the object back out; a stiffer net of 1000 s^-2, the default before 2026-12-22,
-threw back 2-3 times as many bananas: ``docs/catching.md``, "The soft, deep basket"). The impact's depth is
-set by the damping, not the stiffness: a 6 m/s object sinks 2-5 cm into it (a
-net's deflection), so the collision solids behind the net's surface are thick enough that the contact
-normal never flips: a 5 cm floor and 24 overlapping 2 cm wall/rim capsules that grow outwards from the
-surface a 7 mm capsule has (12 x 7 mm capsules left 3-4 cm gaps between the wall capsules, through which a
+object's. A net is soft and lossy: solref = (-350, -100) in MuJoCo's direct form (stiffness 350 s^-2: a
+banana at rest sits ~1.8 cm deep in it, ``benchmarks.net_drop``; damping 100 s^-1, a damping ratio of ~2.7,
+overdamped so the net does not spring the object back out; the stiffer net of 1000 s^-2, the default before
+2026-12-22, threw 72 of 4,096 oracle-caught bananas back out where this one throws 8: ``docs/catching.md``,
+"The soft, deep basket"). The impact's depth is set by the damping, not the stiffness: a 6 m/s object sinks
+2-5 cm into it (a net's deflection), so the collision solids behind the net's surface are thick enough that the
+contact normal does not flip (the deepest of 120 drops measured, 5.3 cm, just reaches the far side of the
+floor): a 5 cm floor and 24 overlapping 2 cm wall/rim capsules that grow outwards from the surface a 7 mm
+capsule has (12 x 7 mm capsules left 3-4 cm gaps between the wall capsules, through which a
 2.8 cm banana tip fits; a net has no such holes). Rolling friction (condim 6, 1 cm) stands for the mesh
 wrapping the object: a curved banana does not roll about in a net as on a plate.
 """
