@@ -93,8 +93,10 @@ def main(argv=None) -> None:
     ap.add_argument("--max-angle-deg", type=float, default=20.0, help="arrival within this of the axis")
     ap.add_argument("--json", help="write the rows here (atomically)")
     args = ap.parse_args(argv)
-    if args.n < 1 or not args.speed > 0 or not args.damping > 0 or min(args.stiffness) <= 0:
-        ap.error("need --n >= 1 and --speed, --damping, --stiffness > 0")
+    positive = [args.speed, args.damping, *args.stiffness]
+    if args.n < 1 or not all(np.isfinite(x) and x > 0.0 for x in positive):
+        ap.error(f"--n {args.n} --speed {args.speed} --damping {args.damping} --stiffness {args.stiffness}: "
+                 "need n >= 1 and finite speed, damping, stiffnesses > 0")
     rows = []
     for k in args.stiffness:
         rows.append(net_row(args.object, k, args.damping, args.n, args.seed, args.speed,

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from benchmarks import net_drop
 
@@ -19,6 +20,10 @@ def test_a_softer_net_sags_more_and_a_throw_away_from_the_basket_is_not_kept(tmp
     assert 0.01 < stiff["impact_penetration_m"]["median"] < 0.08
     # at rest the softer net holds the object deeper (the same drops: the seed names them)
     assert soft["rest_penetration_m"]["median"] > stiff["rest_penetration_m"]["median"] > 0.0
+    for bad in (["--stiffness", "350", "nan"], ["--damping", "0"], ["--speed", "inf"], ["--n", "0"]):
+        with pytest.raises(SystemExit):
+            net_drop.main([*bad, "--json", str(tmp_path / "bad.json")])
+    assert not (tmp_path / "bad.json").exists()
     # thrown away from the basket: no contact, not kept
     row = net_drop.net_row("banana", 350.0, 100.0, 1, seed, -6.0, 0.0)
     assert row["kept"] == 0 and row["impact_penetration_m"]["max"] == 0.0
