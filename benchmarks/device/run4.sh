@@ -2,8 +2,8 @@
 # time to the paper's Banana NAE Leading Time (0.25 s) on validation by the shipped two-stage recipe (200 epochs
 # from scratch, then a 40-epoch fine-tune of the best). Needs the real data in the ignored .gpu/data/origin:
 # carry [".gpu"] (no wheels needed).
-export PYTHONPATH=$PWD PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
-nvidia-smi --query-gpu=name,memory.used,memory.total,clocks.sm --format=csv > $OUT/nvidia_smi.csv 2>&1
+source benchmarks/device/setup.sh
+export PYTHONUNBUFFERED=1
 set -x
 date -u
 timeout 540 python3 -m benchmarks.train_throughput --data .gpu/data/origin --object Banana \
