@@ -70,6 +70,7 @@ def acceleration_observation_matrix(dtype=None) -> Array:
     return jnp.eye(3, STATE_DIM, k=6, dtype=dtype)
 
 
+@linalg.full_precision
 def predict(belief: Gaussian, A: Array, Q: Array) -> Gaussian:
     """Prediction step: ``mean = A m``, ``cov = A P Aᵀ + Q`` (symmetrised).
 
@@ -81,6 +82,7 @@ def predict(belief: Gaussian, A: Array, Q: Array) -> Gaussian:
     return Gaussian(mean, cov)
 
 
+@linalg.full_precision
 def update(
     belief: Gaussian, z: Array, C: Array, R: Array
 ) -> tuple[Gaussian, Gaussian]:
@@ -105,6 +107,7 @@ def update(
     return Gaussian(mean, cov), Gaussian(residual, S)
 
 
+@linalg.full_precision
 def _whiten(x: Array, belief: Gaussian) -> tuple[Array, Array]:
     """Return ``(L⁻¹ (x - m), L)`` with ``P = L Lᵀ``."""
     L = linalg.cholesky(belief.cov)

@@ -7,11 +7,33 @@ fuse into the surrounding jitted step. All functions take unbatched matrices (vm
 
 from __future__ import annotations
 
+import functools
+
+import jax
 import jax.numpy as jnp
 
 Array = jnp.ndarray
 
 
+def full_precision(fn):
+    """``fn`` with every float32 matrix product it traces computed at full float32 precision.
+
+    By default a GPU computes float32 dot products in TensorFloat32 (a 10-bit mantissa on the H100), which is
+    fine for a network's layers but not for a covariance whose entries span ten orders of magnitude (learned
+    position noise of 1e-9 m² beside accelerations of 1 (m/s²)²): rounded that coarsely, a Kalman covariance or
+    a Cholesky pivot loses its positive definiteness, and training stops on a NaN gradient (seen on an H100,
+    never on the CPU, whose float32 products are exact to float32). CPUs compute the same either way.
+    """
+
+    @functools.wraps(fn)
+    def wrapped(*args, **kwargs):
+        with jax.default_matmul_precision("highest"):
+            return fn(*args, **kwargs)
+
+    return wrapped
+
+
+@full_precision
 def cholesky(a: Array) -> Array:
     """Lower Cholesky factor L of a symmetric positive definite [n, n] matrix (a = L Lᵀ)."""
     n = a.shape[-1]
@@ -24,6 +46,7 @@ def cholesky(a: Array) -> Array:
     return L
 
 
+@full_precision
 def solve_lower(L: Array, b: Array) -> Array:
     """L⁻¹ b by forward substitution; L [n, n] lower triangular, b [n] or [n, k]."""
     rows = []
@@ -33,6 +56,7 @@ def solve_lower(L: Array, b: Array) -> Array:
     return jnp.stack(rows)
 
 
+@full_precision
 def cho_solve(L: Array, b: Array) -> Array:
     """(L Lᵀ)⁻¹ b for a lower Cholesky factor L [n, n]; b [n] or [n, k]."""
     y = solve_lower(L, b)

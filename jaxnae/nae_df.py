@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnae import kalman, nae
+from jaxnae import kalman, linalg, nae
 
 # numpy constants (float32, as jnp's default): jnp ones would be built op by op, each op compiled, at import
 _POS = np.eye(3, 9, dtype=np.float32)  # [3, 9]
@@ -87,6 +87,7 @@ def init(key, nae_params: nae.NAEParams, q_std=INIT_Q_STD, r_std: float = INIT_R
     return NAEDFParams(nae_params, head, jnp.log(q))
 
 
+@linalg.full_precision
 def measurement_noise(params: NAEDFParams, config: FilterConfig, hidden):
     """R_t: [width] LSTM output -> [3, 3] positive definite, (m/s²)²."""
     raw = nae.dense(params.noise_head, hidden)

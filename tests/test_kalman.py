@@ -266,3 +266,37 @@ def test_gradients_through_scanned_filter():
     args = (jnp.asarray(rng.normal(size=N)), jnp.asarray(random_spd(rng, 3)),
             jnp.asarray(random_spd(rng, N, 0.1)))
     check_grads(jax.jit(loss), args, order=1, modes=["rev"])
+
+
+def _dot_precisions(fn, *args) -> list:
+    """The precision attribute of every dot product in ``fn``'s lowered program."""
+    text = jax.jit(fn).lower(*args).as_text()
+    lines = [line for line in text.splitlines() if "dot_general" in line]
+    return [line.split("precision = ")[1].split("]")[0] + "]" if "precision = " in line else "none" for line in lines]
+
+
+def test_filter_products_run_at_full_precision_and_the_network_at_the_default():
+    """A GPU's default float32 product (TF32 on an H100) broke NAE-DF training with NaN gradients; every
+    product of the covariance algebra is pinned to HIGHEST, the LSTM's stay at the fast default, and on
+    this CPU the pinned functions give the same bits as without the pin."""
+    from jaxnae import linalg, lstm, nae_df
+    rng = np.random.default_rng(11)
+    f32 = lambda a: jnp.asarray(a, jnp.float32)
+    P, Q, R = f32(random_spd(rng, N)), f32(random_spd(rng, N, 1e-3)), f32(random_spd(rng, 3))
+    belief = Gaussian(f32(rng.normal(size=N)), P)
+    A, C = f32(kalman.constant_acceleration_transition(1 / 120)), f32(C_accel())
+    z, x = f32(rng.normal(size=3)), f32(rng.normal(size=N))
+    head = nae_df.NAEDFParams(None, nae_df.nae.Dense(f32(rng.normal(size=(8, 6))), f32(np.zeros(6))), f32(np.zeros(9)))
+    pinned = [(kalman.predict, (belief, A, Q)), (kalman.update, (belief, z, C, R)),
+              (kalman.gaussian_nll, (x, belief)), (kalman.mahalanobis_sq, (x, belief)),
+              (linalg.cho_solve, (linalg.cholesky(P), x)),
+              (lambda h: nae_df.measurement_noise(head, nae_df.FilterConfig(), h), (f32(rng.normal(size=8)),))]
+    for fn, args in pinned:
+        found = _dot_precisions(fn, *args)
+        assert found and set(found) == {"[HIGHEST, HIGHEST]"}, (fn, found)
+        if hasattr(fn, "__wrapped__"):
+            for a, b in zip(jax.tree.leaves(fn(*args)), jax.tree.leaves(fn.__wrapped__(*args))):
+                np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    cell = lstm.init_cell(jax.random.PRNGKey(0), 4, 8)
+    found = _dot_precisions(lstm.cell, cell, f32(np.zeros(8)), f32(np.zeros(8)), f32(np.zeros(4)))
+    assert found == ["[DEFAULT, DEFAULT]"]
