@@ -107,7 +107,6 @@ def update(
     return Gaussian(mean, cov), Gaussian(residual, S)
 
 
-@linalg.full_precision
 def _whiten(x: Array, belief: Gaussian) -> tuple[Array, Array]:
     """Return ``(L⁻¹ (x - m), L)`` with ``P = L Lᵀ``."""
     L = linalg.cholesky(belief.cov)

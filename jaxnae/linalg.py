@@ -20,9 +20,9 @@ def full_precision(fn):
 
     By default a GPU computes float32 dot products in TensorFloat32 (a 10-bit mantissa on the H100), which is
     fine for a network's layers but not for a covariance whose entries span ten orders of magnitude (learned
-    position noise of 1e-9 m² beside accelerations of 1 (m/s²)²): rounded that coarsely, a Kalman covariance or
-    a Cholesky pivot loses its positive definiteness, and training stops on a NaN gradient (seen on an H100,
-    never on the CPU, whose float32 products are exact to float32). CPUs compute the same either way.
+    position noise of 1e-9 m² a step beside acceleration noise of 1 (m/s²)²): with the filter's products
+    rounded that coarsely, NAE-DF training on an H100 stopped on non-finite gradients, which the same states
+    never gave on the CPU. A CPU computes float32 products in full either way, so there the pin changes nothing.
     """
 
     @functools.wraps(fn)

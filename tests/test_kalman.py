@@ -279,14 +279,14 @@ def test_filter_products_run_at_full_precision_and_the_network_at_the_default():
     """A GPU's default float32 product (TF32 on an H100) broke NAE-DF training with NaN gradients; every
     product of the covariance algebra is pinned to HIGHEST, the LSTM's stay at the fast default, and on
     this CPU the pinned functions give the same bits as without the pin."""
-    from jaxnae import linalg, lstm, nae_df
+    from jaxnae import linalg, lstm, nae, nae_df
     rng = np.random.default_rng(11)
     f32 = lambda a: jnp.asarray(a, jnp.float32)
     P, Q, R = f32(random_spd(rng, N)), f32(random_spd(rng, N, 1e-3)), f32(random_spd(rng, 3))
     belief = Gaussian(f32(rng.normal(size=N)), P)
     A, C = f32(kalman.constant_acceleration_transition(1 / 120)), f32(C_accel())
     z, x = f32(rng.normal(size=3)), f32(rng.normal(size=N))
-    head = nae_df.NAEDFParams(None, nae_df.nae.Dense(f32(rng.normal(size=(8, 6))), f32(np.zeros(6))), f32(np.zeros(9)))
+    head = nae_df.NAEDFParams(None, nae.Dense(f32(rng.normal(size=(8, 6))), f32(np.zeros(6))), f32(np.zeros(9)))
     pinned = [(kalman.predict, (belief, A, Q)), (kalman.update, (belief, z, C, R)),
               (kalman.gaussian_nll, (x, belief)), (kalman.mahalanobis_sq, (x, belief)),
               (linalg.cho_solve, (linalg.cholesky(P), x)),
