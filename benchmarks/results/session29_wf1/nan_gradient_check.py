@@ -31,7 +31,7 @@ for run_dir in sys.argv[1:]:
 
     f = jax.jit(jax.vmap(one, in_axes=(None, 0, 0)))
     tot = np.zeros(3)
-    for rep in range(int(8)):
+    for rep in range(8):
         keys = jax.random.split(jax.random.PRNGKey(rep), n)
         lf, gf, cn = map(np.asarray, f(params, jnp.arange(n), keys))
         tot += [(~lf).sum(), (~gf).sum(), (cn > 0).sum()]
