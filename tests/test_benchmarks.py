@@ -229,3 +229,59 @@ def test_acceleration_spread_separates_the_release_frames(synthetic_root, tmp_pa
     late_row = next(r for r in result["rows"] if r["frames"] == ">= 14")
     assert late_row["count"] > 0 and late_row["p99_a_minus_g_m_s2"] < 5.0
     assert "| Banana | >= 14 |" in (tmp_path / "spread.md").read_text()
+
+
+def test_paired_seeds_pairs_runs_by_object_and_seed_and_counts_signs(tmp_path, capsys):
+    """Random trainer logs for NAE and NAE-DF on seeds 0–4 (one NAE-DF without its NAE): the table pairs by
+    (object, seed), its figures match numpy over the same rows, the sign counts match a direct count and the
+    p-value scipy's exact binomial test; an evaluation file adds its figures, goal errors counted lower-better."""
+    from scipy import stats
+
+    from benchmarks import paired_seeds
+
+    rng = np.random.default_rng()
+    want = {}
+    paths = []
+    for model, seeds in (("nae", range(5)), ("nae_df", range(6))):
+        for seed in seeds:
+            lt = rng.uniform(0.05, 0.3, 30)
+            rows = [{"epoch": e, "loss": 1.0} if e % 10 else
+                    {"epoch": e, "loss": 1.0, "val_leading_time_s": lt[e // 10 - 1],
+                     "val_leading_time_stay_s": lt[e // 10 - 1] / 2} for e in range(1, 301)]
+            path = tmp_path / f"{model}_Gourd_s{seed}.jsonl"
+            path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+            (tmp_path / f"{model}_Gourd_s{seed}.config.json").write_text(json.dumps(
+                {"model": model, "object": "Gourd", "seed": seed, "w_filter": 1.0}))
+            paths.append(str(path))
+            want[(model, seed)] = (lt.mean(), lt[20:].mean(), lt[20:].mean() / 2, lt.max())
+    evals = []
+    for seed in range(5):
+        errs = {m: rng.uniform(0.01, 0.05, 3) for m in paired_seeds.MODELS}
+        m = {"leading_time_s": {"Gourd": {k: {"mean": 0.2} for k in paired_seeds.MODELS}},
+             "leading_time_stay_s": {"Gourd": {k: {"mean": 0.1} for k in paired_seeds.MODELS}},
+             "goal_error_m": {lead: {"Gourd": {k: {"mean": errs[k][i]} for k in paired_seeds.MODELS}}
+                              for i, lead in enumerate(paired_seeds.LEADS)}}
+        want[("err", seed)] = errs
+        evals.append(str(tmp_path / f"eval_last_Gourd_s{seed}.json"))
+        with open(evals[-1], "w") as f:
+            json.dump(m, f)
+    out = tmp_path / "paired.json"
+    assert paired_seeds.main(["--runs", *paths, "--evals", *evals, "--json", str(out)]) == 0
+    table = json.loads(out.read_text())["objects"]["Gourd"]
+    assert [r["seed"] for r in table["seeds"]] == list(range(5))
+    names = ("mean_first_hit_s", "late_first_hit_s", "late_stay_s", "best_first_hit_s")
+    for row in table["seeds"]:
+        for model in paired_seeds.MODELS:
+            np.testing.assert_allclose([row[model][n] for n in names], want[(model, row["seed"])], rtol=1e-12)
+    for i, name in enumerate(names):
+        wins = sum(want[("nae_df", s)][i] > want[("nae", s)][i] for s in range(5))
+        sign = table["signs"][name]
+        assert (sign["nae_df_better"], sign["nae_better"]) == (wins, 5 - wins)
+        np.testing.assert_allclose(sign["sign_test_p"], stats.binomtest(wins, 5).pvalue, rtol=1e-12)
+    lower = sum(want[("err", s)]["nae_df"][1] < want[("err", s)]["nae"][1] for s in range(5))
+    assert table["signs"]["last_goal_error_0.2_cm"]["nae_df_better"] == lower
+    assert table["signs"]["last_first_hit_s"]["tied"] == 5
+    assert "| NAE-DF better–worse |" in capsys.readouterr().out
+    (tmp_path / "nae_Gourd_s0.config.json").unlink()
+    assert paired_seeds.main(["--runs", *paths]) == 2
+    assert "nae_Gourd_s0.jsonl: no config beside it" in capsys.readouterr().err

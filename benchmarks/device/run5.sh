@@ -1,25 +1,38 @@
-# issue #2's lead of session 28: NAE-DF trained end to end from scratch with L4 weighed 1.0 (`--w-filter 1`),
-# several objects and seeds side by side on one GPU, each time-boxed by the trainer (--time-limit, a clean stop).
-# RUNS: space-separated OBJECT:SEED pairs. Comes back as one tar of the runs' configs, metrics and best/last files
-# compacted to float16 (the shipped format). Needs the real data in the ignored .gpu/data/origin: carry [".gpu"].
+# issue #2: NAE-DF from scratch with L4 weighed 1.0 (`--w-filter 1`), beside NAE from scratch with the same seed
+# (the configs then differ in the model alone: same initial NAE weights, same minibatches), several runs side by
+# side on one GPU, each time-boxed by the trainer (--time-limit, a clean stop).
+# RUNS: space-separated [MODEL:]OBJECT:SEED[:EPOCHS] (MODEL nae_df, the default, or nae; EPOCHS 300 by default).
+# Needs the real data in the ignored .gpu/data/origin: carry [".gpu"]. A run whose folder the previous call sent
+# back (unpacked into .gpu/runs5/) is resumed. Comes back as runs5_<k>.tar, two runs each: config, metrics, log,
+# last.npz whole (to resume), best.npz compacted to float16 (the shipped format) as best.f16.npz.
 source benchmarks/device/setup.sh
 export PYTHONUNBUFFERED=1
 RUNS=${RUNS:-"Bamboo:0 Bamboo:1 Gourd:0 Gourd:1 Bottle:0 Green:3"}
-mkdir -p /tmp/runs5
+R=/tmp/runs5
+mkdir -p $R
+[ -d .gpu/runs5 ] && cp -r .gpu/runs5/. $R/
 date -u
+names=""
 for r in $RUNS; do
-  obj=${r%%:*}; seed=${r##*:}
-  python3 -m jaxnae.train --data .gpu/data/origin --object $obj --model nae_df --out /tmp/runs5/wf1_${obj}_s$seed \
-    --epochs ${EPOCHS:-300} --eval-every 10 --w-filter 1.0 --seed $seed --no-progress --time-limit ${T:-470} \
-    > /tmp/runs5/wf1_${obj}_s$seed.log 2>&1 &
+  IFS=: read -r a b c d <<< "$r"
+  case $a in nae|nae_df) model=$a; obj=$b; seed=$c; epochs=${d:-300};; *) model=nae_df; obj=$a; seed=$b; epochs=${c:-300};; esac
+  if [ $model = nae_df ]; then name=wf1_${obj}_s$seed; extra="--w-filter 1.0"; else name=nae_${obj}_s$seed; extra=""; fi
+  resume=""; [ -f $R/$name/last.npz ] && resume="--resume"
+  names="$names $name"
+  python3 -m jaxnae.train --data .gpu/data/origin --object $obj --model $model --out $R/$name $extra $resume \
+    --epochs $epochs --eval-every 10 --seed $seed --no-progress --time-limit ${T:-470} >> $R/$name.log 2>&1 &
 done
 wait
 date -u
-for d in /tmp/runs5/wf1_*/; do
-  for f in best last; do
-    [ -f $d/$f.npz ] && python3 -c "from jaxnae import checkpoint; checkpoint.compact('$d/$f.npz', '$d/$f.f16.npz')" \
-      && rm $d/$f.npz
-  done
+k=0; group=""
+for name in $names; do
+  d=$R/$name
+  if [ -f $d/best.npz ]; then
+    python3 -c "from jaxnae import checkpoint; checkpoint.compact('$d/best.npz', '$d/best.f16.npz')" && rm $d/best.npz
+  fi
+  group="$group $name $name.log"
+  if [ $(echo $group | wc -w) -ge 4 ]; then k=$((k + 1)); tar -C $R -cf $OUT/runs5_$k.tar $group; group=""; fi
 done
-tar -C /tmp -cf $OUT/runs5.tar runs5
-ls -la $OUT; tail -qn 1 /tmp/runs5/*/metrics.jsonl | cut -c1-300; tail -qn 3 /tmp/runs5/*.log | cut -c1-300
+[ -n "$group" ] && tar -C $R -cf $OUT/runs5_$((k + 1)).tar $group
+ls -la $OUT
+for name in $names; do echo "$name: $(tail -n 1 $R/$name/metrics.jsonl | cut -c1-200)"; tail -n 2 $R/$name.log | cut -c1-300; done
