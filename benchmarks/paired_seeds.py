@@ -12,9 +12,9 @@ all validations and over the last ``--last-epochs`` epochs, the mean stay over t
 ``eval_last_Gourd_s1.json``, both methods in one file): first hit, stay (s) and goal error 0.1 / 0.2 / 0.3 s out
 (cm) of that file of each run.
 
-The paired summary per object counts the seeds on which NAE-DF's figure is the higher (goal errors: the lower),
-with the two-sided sign test's p-value (ties dropped): with a handful of seeds, nothing short of every seed
-agreeing reaches p < 0.1. Leading Time in s, goal errors in cm.
+The paired summary per object, and pooled over the objects, counts the seeds on which NAE-DF's figure is the
+higher (goal errors: the lower), with the two-sided sign test's p-value (ties dropped): with a handful of seeds,
+nothing short of every seed agreeing reaches p < 0.1. Leading Time in s, goal errors in cm.
 """
 
 from __future__ import annotations
@@ -136,6 +136,23 @@ def paired_table(runs: list, evaluations: dict) -> dict:
     return out
 
 
+def pooled_signs(table: dict) -> dict:
+    """The sign counts of every object added up (each seed of each object one pair), with their sign test."""
+    pooled = {}
+    for t in table.values():
+        for name, s in t["signs"].items():
+            p = pooled.setdefault(name, {"nae_df_better": 0, "nae_better": 0, "tied": 0})
+            for k in p:
+                p[k] += s[k]
+    for p in pooled.values():
+        p["sign_test_p"] = sign_test_p(p["nae_df_better"], p["nae_better"])
+    return pooled
+
+
+def _sign_cells(signs: dict) -> list:
+    return [f"{s['nae_df_better']}–{s['nae_better']} (p {s['sign_test_p']:.2f})" for s in signs.values()]
+
+
 def markdown(table: dict) -> str:
     lines = []
     for obj, t in table.items():
@@ -147,9 +164,11 @@ def markdown(table: dict) -> str:
                 a, b = row["nae"].get(n), row["nae_df"].get(n)
                 cells.append("" if a is None or b is None else f"{a:.3f} / {b:.3f}")
             lines.append(f"| {row['seed']} | " + " | ".join(cells) + " |")
-        cells = [f"{s['nae_df_better']}–{s['nae_better']} (p {s['sign_test_p']:.2f})" for s in t["signs"].values()]
-        lines += ["| NAE-DF better–worse | " + " | ".join(cells) + " |", ""]
-    return "\n".join(lines) + "\n(cells: NAE / NAE-DF)\n"
+        lines += ["| NAE-DF better–worse | " + " | ".join(_sign_cells(t["signs"])) + " |", ""]
+    pooled = pooled_signs(table)
+    lines += ["### All objects, seeds pooled", "", "| " + " | ".join(pooled) + " |", "|---" * len(pooled) + "|",
+              "| " + " | ".join(_sign_cells(pooled)) + " |", ""]
+    return "\n".join(lines) + "\n(cells: NAE / NAE-DF; counts: seeds where NAE-DF is better–worse)\n"
 
 
 def main(argv=None) -> int:
@@ -170,7 +189,8 @@ def main(argv=None) -> int:
     table = paired_table(runs, evaluations)
     print(markdown(table))
     if args.json:
-        atomic.write_json(args.json, {"last_epochs": args.last_epochs, "runs": runs, "objects": table})
+        atomic.write_json(args.json, {"last_epochs": args.last_epochs, "runs": runs, "objects": table,
+                                      "pooled": pooled_signs(table)})
     return 0
 
 

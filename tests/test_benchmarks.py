@@ -282,6 +282,12 @@ def test_paired_seeds_pairs_runs_by_object_and_seed_and_counts_signs(tmp_path, c
     assert table["signs"]["last_goal_error_0.2_cm"]["nae_df_better"] == lower
     assert table["signs"]["last_first_hit_s"]["tied"] == 5
     assert "| NAE-DF better–worse |" in capsys.readouterr().out
+    pooled = json.loads(out.read_text())["pooled"]
+    assert pooled == table["signs"]  # one object: pooled over objects is that object's count
+    two = paired_seeds.pooled_signs({"A": table, "B": table})["mean_first_hit_s"]
+    wins = table["signs"]["mean_first_hit_s"]["nae_df_better"]
+    assert (two["nae_df_better"], two["nae_better"]) == (2 * wins, 10 - 2 * wins)
+    np.testing.assert_allclose(two["sign_test_p"], stats.binomtest(2 * wins, 10).pvalue, rtol=1e-12)
     (tmp_path / "nae_Gourd_s0.config.json").unlink()
     assert paired_seeds.main(["--runs", *paths]) == 2
     assert "nae_Gourd_s0.jsonl: no config beside it" in capsys.readouterr().err
