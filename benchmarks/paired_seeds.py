@@ -30,6 +30,7 @@ from jaxnae import atomic
 
 MODELS = ("nae", "nae_df")
 LEADS = ("0.1", "0.2", "0.3")  # s before the goal
+RUN_FIGURES = ("mean_first_hit_s", "late_first_hit_s", "late_stay_s", "best_first_hit_s")  # higher is better
 EVAL_NAME = re.compile(r"eval_(?P<file>[A-Za-z0-9]+)_(?P<object>[A-Za-z]+)_s(?P<seed>\d+)\.json$")
 
 
@@ -100,7 +101,7 @@ def paired_table(runs: list, evaluations: dict) -> dict:
             raise ValueError(f"{r['run']} and {by_key[key]['run']}: two {r['model']} runs of {r['object']} seed "
                              f"{r['seed']}")
         by_key[key] = r
-    figures = {"mean_first_hit_s": +1, "late_first_hit_s": +1, "late_stay_s": +1, "best_first_hit_s": +1}
+    figures = {name: +1 for name in RUN_FIGURES}
     files = sorted({k[0] for k in evaluations})
     for file in files:
         figures.update({f"{file}_first_hit_s": +1, f"{file}_stay_s": +1})
@@ -114,8 +115,7 @@ def paired_table(runs: list, evaluations: dict) -> dict:
             row = {"seed": s}
             for model in MODELS:
                 run = by_key[(obj, s, model)]
-                vals = {k: run[k] for k in ("mean_first_hit_s", "late_first_hit_s", "late_stay_s",
-                                            "best_first_hit_s")}
+                vals = {k: run[k] for k in RUN_FIGURES}
                 for file in files:
                     ev = evaluations.get((file, obj, s, model))
                     if ev is None:
