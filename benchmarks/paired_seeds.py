@@ -5,11 +5,13 @@
 Each run is a trainer's ``metrics.jsonl`` with its ``config.json`` beside it (``<run>.jsonl`` and
 ``<run>.config.json``, or ``metrics.jsonl`` and ``config.json`` in a run folder). Runs are paired by (object,
 seed); a pair is an NAE and an NAE-DF run whose configs differ in the model (and the weight of L4, which only
-NAE-DF has), so both start from the same NAE weights and see the same minibatches. From the trainer's validations
+NAE-DF has), so both start from the same NAE weights and see the same minibatches. Runs whose configs set a
+``VARIANT_FIELDS`` field away from the trainer's default form a group of their own, named after it (e.g.
+``Paige start_window=4``), so the same object and seed can be run with and without it. From the trainer's validations
 (every ``eval_every`` epochs, on whatever device trained it) a run is summarised by its mean first hit over
 all validations and over the last ``--last-epochs`` epochs, the mean stay over those, and its best validation.
 ``--evals`` adds ``python -m jaxnae.evaluate`` metrics files named ``eval_<file>_<Object>_s<seed>.json`` (e.g.
-``eval_last_Gourd_s1.json``, both methods in one file): first hit, stay (s) and goal error 0.1 / 0.2 / 0.3 s out
+``eval_last_Gourd_s1.json``, both methods in one file; ``..._s<seed>_w<W>.json`` for a ``start_window`` W group): first hit, stay (s) and goal error 0.1 / 0.2 / 0.3 s out
 (cm) of that file of each run.
 
 The paired summary per object, and pooled over the objects, counts the seeds on which NAE-DF's figure is the
@@ -27,11 +29,20 @@ import re
 import sys
 
 from jaxnae import atomic
+from jaxnae.train import Config
 
 MODELS = ("nae", "nae_df")
 LEADS = ("0.1", "0.2", "0.3")  # s before the goal
 RUN_FIGURES = ("mean_first_hit_s", "late_first_hit_s", "late_stay_s", "best_first_hit_s")  # higher is better
-EVAL_NAME = re.compile(r"eval_(?P<file>[A-Za-z0-9]+)_(?P<object>[A-Za-z]+)_s(?P<seed>\d+)\.json$")
+VARIANT_FIELDS = ("start_window",)  # config fields that set a run's group apart when not the trainer's default
+EVAL_NAME = re.compile(r"eval_(?P<file>[A-Za-z0-9]+)_(?P<object>[A-Za-z]+)_s(?P<seed>\d+)(?:_w(?P<w>\d+))?\.json$")
+
+
+def group_name(obj: str, variant: dict) -> str:
+    """The object, followed by each ``VARIANT_FIELDS`` field (``name=value``) that is not the trainer's default."""
+    defaults = Config._field_defaults
+    return " ".join([obj] + [f"{k}={variant[k]}" for k in VARIANT_FIELDS
+                             if variant.get(k, defaults[k]) != defaults[k]])
 
 
 def sign_test_p(wins: int, losses: int) -> float:
@@ -66,7 +77,8 @@ def summarise_run(jsonl_path: str, last_epochs: int) -> dict:
     end = rows[-1]["epoch"]
     late = [r for r in vals if r["epoch"] > end - last_epochs]
     best = max(vals, key=lambda r: r["val_leading_time_s"])
-    return {"run": jsonl_path, "model": config["model"], "object": config["object"], "seed": int(config["seed"]),
+    return {"run": jsonl_path, "model": config["model"], "object": config["object"],
+            "group": group_name(config["object"], config), "seed": int(config["seed"]),
             "w_filter": config.get("w_filter"), "epochs": end,
             "mean_first_hit_s": sum(r["val_leading_time_s"] for r in vals) / len(vals),
             "late_first_hit_s": sum(r["val_leading_time_s"] for r in late) / len(late),
@@ -75,17 +87,18 @@ def summarise_run(jsonl_path: str, last_epochs: int) -> dict:
 
 
 def read_evaluation(path: str) -> dict:
-    """{(file, object, seed, model): {first_hit_s, stay_s, goal_error_cm: [3]}} from one evaluate metrics file."""
+    """{(file, group, seed, model): {first_hit_s, stay_s, goal_error_cm: [3]}} from one evaluate metrics file."""
     match = EVAL_NAME.search(os.path.basename(path))
     if match is None:
-        raise ValueError(f"{path}: not named eval_<file>_<Object>_s<seed>.json")
+        raise ValueError(f"{path}: not named eval_<file>_<Object>_s<seed>[_w<W>].json")
     with open(path) as f:
         m = json.load(f)
     obj, out = match["object"], {}
+    group = group_name(obj, {} if match["w"] is None else {"start_window": int(match["w"])})
     for model in MODELS:
         if model not in m["leading_time_s"].get(obj, {}):
             continue
-        out[(match["file"], obj, int(match["seed"]), model)] = {
+        out[(match["file"], group, int(match["seed"]), model)] = {
             "first_hit_s": m["leading_time_s"][obj][model]["mean"],
             "stay_s": m["leading_time_stay_s"][obj][model]["mean"],
             "goal_error_cm": [100.0 * m["goal_error_m"][lead][obj][model]["mean"] for lead in LEADS]}
@@ -93,21 +106,22 @@ def read_evaluation(path: str) -> dict:
 
 
 def paired_table(runs: list, evaluations: dict) -> dict:
-    """Per object: the seeds with both models, each figure side by side, and the sign counts."""
+    """Per group (an object, or an object with a variant field set): the seeds with both models, each figure
+    side by side, and the sign counts."""
     by_key = {}
     for r in runs:
-        key = (r["object"], r["seed"], r["model"])
+        key = (r["group"], r["seed"], r["model"])
         if key in by_key:
-            raise ValueError(f"{r['run']} and {by_key[key]['run']}: two {r['model']} runs of {r['object']} seed "
+            raise ValueError(f"{r['run']} and {by_key[key]['run']}: two {r['model']} runs of {r['group']} seed "
                              f"{r['seed']}")
         by_key[key] = r
     figures = {name: +1 for name in RUN_FIGURES}
     files = sorted({k[0] for k in evaluations})
-    for file in files:
-        figures.update({f"{file}_first_hit_s": +1, f"{file}_stay_s": +1})
-        figures.update({f"{file}_goal_error_{lead}_cm": -1 for lead in LEADS})
+    for file in files:  # named eval_<file>_... so that an evaluation of best.npz is not the trainer's best_...
+        figures.update({f"eval_{file}_first_hit_s": +1, f"eval_{file}_stay_s": +1})
+        figures.update({f"eval_{file}_goal_error_{lead}_cm": -1 for lead in LEADS})
     out = {}
-    for obj in sorted({r["object"] for r in runs}):
+    for obj in sorted({r["group"] for r in runs}):
         seeds = sorted(s for (o, s, m) in by_key if o == obj and m == "nae"
                        and (o, s, "nae_df") in by_key)
         rows = []
@@ -120,9 +134,9 @@ def paired_table(runs: list, evaluations: dict) -> dict:
                     ev = evaluations.get((file, obj, s, model))
                     if ev is None:
                         continue
-                    vals[f"{file}_first_hit_s"], vals[f"{file}_stay_s"] = ev["first_hit_s"], ev["stay_s"]
+                    vals[f"eval_{file}_first_hit_s"], vals[f"eval_{file}_stay_s"] = ev["first_hit_s"], ev["stay_s"]
                     for lead, e in zip(LEADS, ev["goal_error_cm"]):
-                        vals[f"{file}_goal_error_{lead}_cm"] = e
+                        vals[f"eval_{file}_goal_error_{lead}_cm"] = e
                 row[model] = vals
             rows.append(row)
         signs = {}
@@ -137,7 +151,7 @@ def paired_table(runs: list, evaluations: dict) -> dict:
 
 
 def pooled_signs(table: dict) -> dict:
-    """The sign counts of every object added up (each seed of each object one pair), with their sign test."""
+    """The sign counts of every group added up (each seed of each group one pair), with their sign test."""
     pooled = {}
     for t in table.values():
         for name, s in t["signs"].items():
@@ -183,10 +197,10 @@ def main(argv=None) -> int:
         evaluations = {}
         for path in args.evals:
             evaluations.update(read_evaluation(path))
+        table = paired_table(runs, evaluations)
     except (ValueError, OSError, KeyError, json.JSONDecodeError) as e:
         print(f"paired_seeds: {e}", file=sys.stderr)
         return 2
-    table = paired_table(runs, evaluations)
     print(markdown(table))
     if args.json:
         atomic.write_json(args.json, {"last_epochs": args.last_epochs, "runs": runs, "objects": table,

@@ -279,8 +279,8 @@ def test_paired_seeds_pairs_runs_by_object_and_seed_and_counts_signs(tmp_path, c
         assert (sign["nae_df_better"], sign["nae_better"]) == (wins, 5 - wins)
         np.testing.assert_allclose(sign["sign_test_p"], stats.binomtest(wins, 5).pvalue, rtol=1e-12)
     lower = sum(want[("err", s)]["nae_df"][1] < want[("err", s)]["nae"][1] for s in range(5))
-    assert table["signs"]["last_goal_error_0.2_cm"]["nae_df_better"] == lower
-    assert table["signs"]["last_first_hit_s"]["tied"] == 5
+    assert table["signs"]["eval_last_goal_error_0.2_cm"]["nae_df_better"] == lower
+    assert table["signs"]["eval_last_first_hit_s"]["tied"] == 5
     assert "| NAE-DF better–worse |" in capsys.readouterr().out
     pooled = json.loads(out.read_text())["pooled"]
     assert pooled == table["signs"]  # one object: pooled over objects is that object's count
@@ -291,3 +291,48 @@ def test_paired_seeds_pairs_runs_by_object_and_seed_and_counts_signs(tmp_path, c
     (tmp_path / "nae_Gourd_s0.config.json").unlink()
     assert paired_seeds.main(["--runs", *paths]) == 2
     assert "nae_Gourd_s0.jsonl: no config beside it" in capsys.readouterr().err
+
+
+def test_paired_seeds_keeps_a_start_window_variant_apart(tmp_path, capsys):
+    """Runs of the same object and seed with ``start_window`` 4 form their own group beside the default ones
+    (not a clash), each group pairs within itself, a ``_w4`` evaluation file of ``best`` attaches to the variant
+    alone without overwriting the trainer's best validation, and two runs of one model in one group are still
+    refused."""
+    from benchmarks import paired_seeds
+
+    rng = np.random.default_rng()
+    paths, best = [], {}
+    for w in (8, 4):
+        for model in paired_seeds.MODELS:
+            lt = rng.uniform(0.05, 0.3, 5)
+            rows = [{"epoch": 10 * (i + 1), "val_leading_time_s": x, "val_leading_time_stay_s": x / 2}
+                    for i, x in enumerate(lt)]
+            path = tmp_path / f"{model}_Paige_s0_w{w}.jsonl"
+            path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+            (tmp_path / f"{model}_Paige_s0_w{w}.config.json").write_text(json.dumps(
+                {"model": model, "object": "Paige", "seed": 0, "start_window": w}))
+            paths.append(str(path))
+            best[(w, model)] = lt.max()
+    ev = {"leading_time_s": {"Paige": {m: {"mean": 0.25} for m in paired_seeds.MODELS}},
+          "leading_time_stay_s": {"Paige": {m: {"mean": 0.1} for m in paired_seeds.MODELS}},
+          "goal_error_m": {lead: {"Paige": {m: {"mean": 0.02} for m in paired_seeds.MODELS}}
+                           for lead in paired_seeds.LEADS}}
+    eval_path = tmp_path / "eval_best_Paige_s0_w4.json"
+    eval_path.write_text(json.dumps(ev))
+    out = tmp_path / "paired.json"
+    assert paired_seeds.main(["--runs", *paths, "--evals", str(eval_path), "--json", str(out)]) == 0
+    objects = json.loads(out.read_text())["objects"]
+    assert sorted(objects) == ["Paige", "Paige start_window=4"]
+    for w, group in ((8, "Paige"), (4, "Paige start_window=4")):
+        (row,) = objects[group]["seeds"]
+        for model in paired_seeds.MODELS:
+            assert row[model]["best_first_hit_s"] == best[(w, model)]
+    assert objects["Paige start_window=4"]["seeds"][0]["nae"]["eval_best_stay_s"] == 0.1
+    assert "eval_best_stay_s" not in objects["Paige"]["seeds"][0]["nae"]
+    assert "### Paige start_window=4" in capsys.readouterr().out
+    clash = tmp_path / "nae_Paige_s0_again.jsonl"
+    clash.write_text((tmp_path / "nae_Paige_s0_w4.jsonl").read_text())
+    (tmp_path / "nae_Paige_s0_again.config.json").write_text(
+        (tmp_path / "nae_Paige_s0_w4.config.json").read_text())
+    assert paired_seeds.main(["--runs", *paths, str(clash)]) == 2
+    assert "two nae runs of Paige start_window=4 seed 0" in capsys.readouterr().err
