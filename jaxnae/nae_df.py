@@ -56,6 +56,7 @@ class FilterConfig(NamedTuple):
     learn_q: bool = True
     aligned_acceleration: bool = True  # frame t fuses NAE's estimate for the step t → t+1 (see the module doc)
     nae_start: bool = True  # predictions start from NAE's (p, v) with the filter's covariance (see the module doc)
+    cov_scale: float = 1.0  # predictions' covariance times this: a calibration fitted after training (jaxnae.calibrate)
 
 
 class NAEDFParams(NamedTuple):
@@ -157,7 +158,8 @@ def predict_from(params: NAEDFParams, config: FilterConfig, filtered: kalman.Gau
     filtered: :func:`filter_observed`'s beliefs (row k is used; with ``config.nae_start`` its covariance and
     acceleration, the position and velocity being ``forced.start[k]``'s). dts: [N] (dts[i] the step from frame i to
     i + 1, clamped past its end); ``steps`` rows, default N - 1. Returns mean [steps, 9], cov [steps, 9, 9];
-    row j is frame k + 1 + j.
+    row j is frame k + 1 + j. The covariance is scaled by ``config.cov_scale`` on the way out, after the filter,
+    so the mean is the same for every scale.
     """
     n = dts.shape[0]
     steps = n - 1 if steps is None else steps
@@ -174,4 +176,4 @@ def predict_from(params: NAEDFParams, config: FilterConfig, filtered: kalman.Gau
     if config.nae_start:
         start = start._replace(mean=start.mean.at[:6].set(forced.start[k, :6]))
     _, beliefs = jax.lax.scan(body, start, (step_dts, run.state[lead:, 6:9], run.hidden[lead:]))
-    return beliefs
+    return beliefs._replace(cov=beliefs.cov * config.cov_scale)

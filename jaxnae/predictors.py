@@ -13,6 +13,7 @@ Units: seconds, metres, y up.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from functools import partial
 from typing import NamedTuple
@@ -74,6 +75,9 @@ def check_model_config(config: ModelConfig) -> None:
         raise ValueError(f"model must be one of {MODELS}, not {config.model!r}")
     if config.start_window < 0 or config.start_window > config.causal_window:
         raise ValueError(f"start_window = {config.start_window}: must be in 0..causal_window ({config.causal_window})")
+    scale = config.filter.cov_scale
+    if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):
+        raise ValueError(f"filter.cov_scale = {scale!r}: must be a finite number > 0")
     if config.measured_start and config.start_window > 0:
         raise ValueError("measured_start and start_window > 0 both choose the start position: set one "
                          "(--measured-start needs --start-window 0)")

@@ -48,3 +48,16 @@ def test_the_simulation_trained_files_are_of_their_folders_kind(method):
     assert meta["data_source"]["Banana"][0]["seed"] == seed
     if os.path.isdir(REAL_DATA):
         assert evaluate.trained_names(meta, "Banana", REAL_DATA) == set()
+
+
+@pytest.mark.parametrize("object_name", data.OBJECTS)
+def test_every_nae_df_file_is_calibrated_on_its_training_throws(object_name):
+    """The shipped NAE-DF files carry the covariance scale that ``jaxnae.calibrate`` fitted on all their
+    training throws (checkpoints/README.md, "Covariance calibration"), and it brought the fit's d² nearer χ²(3)."""
+    path = os.path.join(evaluate.DEFAULT_CHECKPOINTS, "nae_df", f"{object_name}.npz")
+    _, mconf, meta = evaluate.load_learned("nae_df", path)
+    record = meta["calibration"]
+    assert record["object"] == object_name and record["max_throws"] == 0
+    assert record["throws"] == meta["n_train"] == len(meta["train_names"])
+    assert mconf.filter.cov_scale == record["cov_scale"] != 1.0
+    assert record["ks_after"] < record["ks_before"]
