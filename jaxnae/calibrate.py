@@ -27,7 +27,7 @@ import sys
 
 import numpy as np
 
-from jaxnae import checkpoint, data, evaluate, metrics, predictors
+from jaxnae import checkpoint, data, evaluate, predictors
 
 CHI2_3_MEDIAN = 2.3659738843753377  # median of χ²(3), the squared norm of a 3-d standard normal
 KS_POINTS = 2000  # order statistics the KS distance is taken over (evenly spaced ranks: within 1/KS_POINTS)
@@ -89,14 +89,7 @@ def training_throws(root: str, object_name: str, meta: dict, max_throws: int = 0
 def goal_mahalanobis_sq(predictor: predictors.Predictor, dataset: data.Dataset) -> np.ndarray:
     """d²_k of the goal position for every split k of every throw, pooled: [sum of splits]."""
     mean, cov = predictors.batch_goal_beliefs(predictor, dataset.trajectories)
-    tr = dataset.trajectories
-    out = []
-    for i in range(len(tr.length)):
-        try:
-            out.append(metrics.goal_mahalanobis_sq(mean[i], cov[i], tr.position[i], int(tr.length[i])))
-        except ValueError as exc:
-            raise ValueError(f"{dataset.names[i]}: {exc}") from exc
-    return np.concatenate(out)
+    return np.concatenate(evaluate.throws_mahalanobis_sq(mean, cov, dataset.trajectories, dataset.names))
 
 
 def calibrate(root: str, path: str, out: str, object_name: str = "", max_throws: int = 0, seed: int = 0) -> dict:

@@ -199,6 +199,19 @@ def lead_errors(result: dict, leads=metrics.GOAL_ERROR_LEADS) -> dict:
                    for m, r in result["methods"].items()} for lead in leads}
 
 
+def throws_mahalanobis_sq(goal_pred, goal_cov, trajectories, names, label: str = "") -> list:
+    """:func:`jaxnae.metrics.goal_mahalanobis_sq` of every throw of a batch (goal_pred [B, T, 3], goal_cov
+    [B, T, 3, 3]): a list of B arrays [length − 10]; a bad belief raises ValueError naming ``label`` and the throw."""
+    out = []
+    for i in range(len(trajectories.length)):
+        try:
+            out.append(metrics.goal_mahalanobis_sq(goal_pred[i], goal_cov[i], trajectories.position[i],
+                                                   int(trajectories.length[i])))
+        except ValueError as exc:
+            raise ValueError(f"{label}throw {names[i]}: {exc}") from exc
+    return out
+
+
 def calibration(result: dict, leads=metrics.GOAL_ERROR_LEADS) -> dict:
     """Share of true goals inside the predicted 1σ and 2σ ellipsoids (χ²(3) expects 0.199, 0.739) for every
     method with ``goal_cov``: pooled over all splits k of all throws, and at each fixed lead."""
@@ -207,16 +220,11 @@ def calibration(result: dict, leads=metrics.GOAL_ERROR_LEADS) -> dict:
     for method, r in result["methods"].items():
         if "goal_cov" not in r:
             continue
-        d2, d2_at = [], {lead: [] for lead in leads}
-        for i in range(len(tr.length)):
-            n = int(tr.length[i])
-            try:
-                d = metrics.goal_mahalanobis_sq(r["goal_pred"][i], r["goal_cov"][i], tr.position[i], n)
-            except ValueError as exc:
-                raise ValueError(f"{method}, throw {result['names'][i]}: {exc}") from exc
-            d2.append(d)
+        d2 = throws_mahalanobis_sq(r["goal_pred"], r["goal_cov"], tr, result["names"], f"{method}, ")
+        d2_at = {lead: [] for lead in leads}
+        for i, d in enumerate(d2):
             for lead in leads:
-                k = metrics.split_at_lead(tr.t[i], n, lead)
+                k = metrics.split_at_lead(tr.t[i], int(tr.length[i]), lead)
                 if k >= 0:
                     d2_at[lead].append(d[k - metrics.FIRST_SPLIT])
         d2 = np.concatenate(d2)
