@@ -7,12 +7,14 @@ Each run is a trainer's ``metrics.jsonl`` with its ``config.json`` beside it (``
 seed); a pair is an NAE and an NAE-DF run whose configs differ in the model (and the weight of L4, which only
 NAE-DF has), so both start from the same NAE weights and see the same minibatches. Runs whose configs set a
 ``VARIANT_FIELDS`` field away from the trainer's default form a group of their own, named after it (e.g.
-``Paige start_window=4``), so the same object and seed can be run with and without it. From the trainer's validations
-(every ``eval_every`` epochs, on whatever device trained it) a run is summarised by its mean first hit over
-all validations and over the last ``--last-epochs`` epochs, the mean stay over those, and its best validation.
+``Paige start_window=4``), so the same object and seed can be run with and without it. From the trainer's
+validations (every ``eval_every`` epochs, on whatever device trained it) a run is summarised by its mean first
+hit over all validations and over the last ``--last-epochs`` epochs, the mean stay over those, and its best
+validation.
 ``--evals`` adds ``python -m jaxnae.evaluate`` metrics files named ``eval_<file>_<Object>_s<seed>.json`` (e.g.
-``eval_last_Gourd_s1.json``, both methods in one file; ``..._s<seed>_w<W>.json`` for a ``start_window`` W group): first hit, stay (s) and goal error 0.1 / 0.2 / 0.3 s out
-(cm) of that file of each run.
+``eval_last_Gourd_s1.json``, both methods in one file; ``..._s<seed>_w<W>.json`` for a ``start_window`` W
+group): first hit, stay (s) and goal error 0.1 / 0.2 / 0.3 s out (cm) of that file of each run, as columns
+``eval_<file>_...``.
 
 The paired summary per object, and pooled over the objects, counts the seeds on which NAE-DF's figure is the
 higher (goal errors: the lower), with the two-sided sign test's p-value (ties dropped): with a handful of seeds,

@@ -7,11 +7,11 @@ d²_k = (g − ĝ_k)ᵀ Σ_k⁻¹ (g − ĝ_k) of the true goal g should follow 
 inside 2σ), and the shipped files sit anywhere from 4.5% to 56% inside 1σ (``docs/evaluation/report.md``). One
 scale c, Σ → c Σ, divides every d² by c; it is chosen so that d²/c over every split k of the training throws
 follows χ²(3) as closely as one scale can, in the Kolmogorov–Smirnov sense: the largest gap between the share of
-d²/c below x and χ²(3)'s, over every x, is the smallest. Not the maximum-likelihood c = mean(d²)/3: d² has a heavy
-tail of throws the model gets wrong, which would set the scale for all; and not a matched median, which leaves the
-2σ share low where the tail is heavy (Banana and Paige, session 33). The filter runs as trained and only its output is scaled
-(``FilterConfig.cov_scale``, applied in :func:`jaxnae.nae_df.predict_from`), so the predicted means, and with
-them every Leading Time and goal error, are unchanged.
+d²/c below x and χ²(3)'s, over every x, is the smallest. Not the maximum-likelihood c = mean(d²)/3: d² has a
+heavy tail of throws the model gets wrong, which would set the scale for all; and not a matched median, which
+leaves the 2σ share low where the tail is heavy (Banana and Paige, session 33). The filter runs as trained and
+only its output is scaled (``FilterConfig.cov_scale``, applied in :func:`jaxnae.nae_df.predict_from`), so the
+predicted means, and with them every Leading Time and goal error, are unchanged.
 
 The fit uses the file's own training throws (``train_names`` in its metadata), never the validation split it is
 evaluated on. ``--out`` is the same checkpoint with ``model_config.filter.cov_scale`` set and the fit recorded
