@@ -76,14 +76,11 @@ def training_throws(root: str, object_name: str, meta: dict, max_throws: int = 0
     """The throws of ``object_name`` under ``root`` that the checkpoint (``meta``) was trained on, padded as the
     evaluation pads them; at most ``max_throws`` of them (a seeded choice; 0: all)."""
     trained = evaluate.trained_names(meta, object_name, root)
-    dataset, _ = data.load_dataset(root, [object_name], split="all", skip_bad=skip_bad)
-    keep = np.array([i for i, n in enumerate(dataset.names) if n in trained], dtype=int)
-    if keep.size == 0:
-        raise data.DataError(f"{root}: none of the throws the checkpoint was trained on is a {object_name} throw here")
-    if 0 < max_throws < keep.size:
-        keep = np.sort(np.random.default_rng(seed).choice(keep, max_throws, replace=False))
-    dataset = data.select(dataset, keep)
-    return dataset._replace(trajectories=evaluate.pad_to_multiple(dataset.trajectories))
+    dataset, _ = evaluate.evaluation_throws(root, object_name, trained, split="trained", skip_bad=skip_bad)
+    if 0 < max_throws < len(dataset.names):
+        keep = np.sort(np.random.default_rng(seed).choice(len(dataset.names), max_throws, replace=False))
+        dataset = data.select(dataset, keep)
+    return dataset
 
 
 def goal_mahalanobis_sq(predictor: predictors.Predictor, dataset: data.Dataset) -> np.ndarray:

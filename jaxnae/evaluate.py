@@ -125,14 +125,19 @@ def pad_to_multiple(trajectories: data.Trajectories, multiple: int = PAD_MULTIPL
 
 def evaluation_throws(root: str, object_name: str, trained_on: set, split: str = "auto", skip_bad: bool = False,
                 seed: int = 0) -> tuple:
-    """(Dataset, skipped files) an object is evaluated on; ``auto``: the throws not in ``trained_on``.
+    """(Dataset, skipped files) an object is evaluated on; ``auto``: the throws not in ``trained_on``;
+    ``trained``: the throws in it (what :mod:`jaxnae.calibrate` fits on).
 
     Padded to a multiple of ``PAD_MULTIPLE`` frames (:func:`pad_to_multiple`)."""
-    if split == "auto":
+    if split in ("auto", "trained"):
         dataset, skipped = data.load_dataset(root, [object_name], split="all", skip_bad=skip_bad)
-        keep = np.array([i for i, n in enumerate(dataset.names) if n not in trained_on])
-        if keep.size == 0:
+        keep = np.array([i for i, n in enumerate(dataset.names) if (n in trained_on) == (split == "trained")],
+                        dtype=int)
+        if keep.size == 0 and split == "auto":
             raise data.DataError(f"{root}: every {object_name} throw was used to train the checkpoints")
+        if keep.size == 0:
+            raise data.DataError(f"{root}: none of the throws the checkpoint was trained on is a {object_name} "
+                                 "throw here")
         dataset = data.select(dataset, keep)
     else:
         dataset, skipped = data.load_dataset(root, [object_name], split=split, skip_bad=skip_bad, seed=seed)
