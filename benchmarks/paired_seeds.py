@@ -25,12 +25,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import re
 import sys
 
 from jaxnae import atomic
+from jaxnae.metrics import sign_test_p
 from jaxnae.train import Config
 
 MODELS = ("nae", "nae_df")
@@ -45,16 +45,6 @@ def group_name(obj: str, variant: dict) -> str:
     defaults = Config._field_defaults
     return " ".join([obj] + [f"{k}={variant[k]}" for k in VARIANT_FIELDS
                              if variant.get(k, defaults[k]) != defaults[k]])
-
-
-def sign_test_p(wins: int, losses: int) -> float:
-    """Two-sided exact sign test: P(a split at least this uneven | each non-tied pair a fair coin)."""
-    n = wins + losses
-    if n == 0:
-        return 1.0
-    k = max(wins, losses)
-    tail = sum(math.comb(n, i) for i in range(k, n + 1)) / 2.0 ** n
-    return min(1.0, 2.0 * tail)
 
 
 def _config_path(jsonl_path: str) -> str:

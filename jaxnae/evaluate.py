@@ -13,7 +13,10 @@ fitted on the fly, :mod:`jaxnae.fitted`). Writes
   plus ``"paper_table_i_s"`` (the paper's Table I under our method names), ``"goal_error_m"``
   (``{"0.1": {Object: {method: summary}}, …}``, the goal error 0.1/0.2/0.3 s before the goal) and
   ``"covariance_calibration"`` (``{Object: {method: {"within_1sigma", "within_2sigma", "n", "at_lead": …}}}``
-  for methods with a covariance: NAE-DF and the EKF);
+  for methods with a covariance: NAE-DF and the EKF), ``"leading_time_ci95_s"`` and
+  ``"leading_time_stay_ci95_s"`` (``{Object: {method: [lo, hi]}}``, the 95% bootstrap interval of each mean over
+  its throws; null for one throw) and ``"leading_time_paired_s"`` (``{Object: {"nae_df-nae": …, "nae-newton":
+  …}}``, the first hit of the bar's pairs on the same throws, :func:`jaxnae.metrics.paired_difference`);
 - ``OUT/generalization.json``: ``{method: {train object: {test object: mean Leading Time (s)}}}`` for the
   per-object methods (Fig. 9): the object-i model on the Table I throws of object j, so the diagonal is Table I;
 - ``OUT/predictions/<method>/<Object>/<file stem>.npz``: ``goal_pred`` (T, 3), row k = ĝ_k, NaN outside 9..T-2
@@ -58,6 +61,7 @@ PAPER_TABLE_I = {
                "Gourd": (0.26, 0.07), "Paige": (0.28, 0.10)},
 }
 PAPER_NAMES = {"newton": "Newton", "svr": "SVR", "nae": "NAE", "nae_df": "NAE-DF"}
+BAR_PAIRS = (("nae_df", "nae"), ("nae", "newton"))  # the bar's order NAE-DF > NAE > Newton, pair by pair
 
 
 def checkpoint_path(root: str, model: str, object_name: str) -> str:
@@ -296,10 +300,18 @@ def _finite_summary(values) -> dict:
 
 
 def metrics_json(results: dict) -> dict:
-    out = {"leading_time_s": {}, "leading_time_stay_s": {}}
+    out = {"leading_time_s": {}, "leading_time_stay_s": {}, "leading_time_ci95_s": {},
+           "leading_time_stay_ci95_s": {}, "leading_time_paired_s": {}}
     for obj, result in results.items():
-        for key, col in (("leading_time_s", 0), ("leading_time_stay_s", 1)):
+        for key, ci_key, col in (("leading_time_s", "leading_time_ci95_s", 0),
+                                 ("leading_time_stay_s", "leading_time_stay_ci95_s", 1)):
             out[key][obj] = {m: metrics.summary(r["leading_time"][:, col]) for m, r in result["methods"].items()}
+            out[ci_key][obj] = {m: metrics.bootstrap_mean_interval(r["leading_time"][:, col])
+                                for m, r in result["methods"].items()}
+        out["leading_time_paired_s"][obj] = {
+            f"{a}-{b}": metrics.paired_difference(result["methods"][a]["leading_time"][:, 0],
+                                                  result["methods"][b]["leading_time"][:, 0])
+            for a, b in BAR_PAIRS if a in result["methods"] and b in result["methods"]}
     out["paper_table_i_s"] = {obj: {m: {"mean": PAPER_TABLE_I[p][obj][0], "std": PAPER_TABLE_I[p][obj][1]}
                                     for m, p in PAPER_NAMES.items() if obj in PAPER_TABLE_I[p]}
                               for obj in results}

@@ -12,6 +12,8 @@ Goal predictions are arrays [T, 3] per throw (row k = ĝ_k, NaN where k is outsi
 
 from __future__ import annotations
 
+import math
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -61,6 +63,50 @@ def leading_times(goal_pred, t, position, length: int, tolerance: float = TOLERA
 def summary(values) -> dict:
     values = np.asarray(values, np.float64)
     return {"mean": float(values.mean()), "std": float(values.std()), "n": int(values.size)}
+
+
+def bootstrap_mean_interval(values, level: float = 0.95, resamples: int = 10_000, seed: int = 0):
+    """Percentile-bootstrap interval ``[lo, hi]`` of the mean of ``values`` [n], or None for n < 2.
+
+    The uncertainty of a mean over throws that comes from which throws were drawn (the validation split has 10
+    to 70 throws per object). Seeded, so the same values give the same interval.
+    """
+    values = np.asarray(values, np.float64)
+    if values.ndim != 1:
+        raise ValueError(f"values must be 1-d, got shape {values.shape}")
+    if not np.all(np.isfinite(values)):
+        raise ValueError("values must be finite")
+    if values.size < 2:
+        return None
+    draws = np.random.default_rng(seed).integers(0, values.size, size=(resamples, values.size))
+    lo, hi = np.quantile(values[draws].mean(axis=1), [(1.0 - level) / 2.0, (1.0 + level) / 2.0])
+    return [float(lo), float(hi)]
+
+
+def sign_test_p(wins: int, losses: int) -> float:
+    """Two-sided exact sign test: P(a split at least this uneven | each non-tied pair a fair coin)."""
+    n = wins + losses
+    if n == 0:
+        return 1.0
+    k = max(wins, losses)
+    tail = sum(math.comb(n, i) for i in range(k, n + 1)) / 2.0 ** n
+    return min(1.0, 2.0 * tail)
+
+
+def paired_difference(a, b, level: float = 0.95) -> dict:
+    """Two methods' Leading Times on the same throws, a [n] and b [n] (s): how much and how often a is ahead.
+
+    ``mean`` of a - b with its bootstrap ``ci95`` (over throws), ``better`` / ``worse`` / ``equal``: throws
+    where a's is longer / shorter / the same, and the exact sign test's two-sided p over the untied throws.
+    """
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"paired values must be two 1-d arrays of one shape, got {a.shape} and {b.shape}")
+    d = a - b
+    better, worse = int(np.sum(d > 0)), int(np.sum(d < 0))
+    return {"mean": float(d.mean()), "ci95": bootstrap_mean_interval(d, level), "better": better,
+            "worse": worse, "equal": int(d.size) - better - worse, "n": int(d.size),
+            "sign_test_p": sign_test_p(better, worse)}
 
 
 def error_by_frames_to_goal(goal_preds, trajectories, max_frames: int = 120) -> np.ndarray:

@@ -42,6 +42,43 @@ def table_i(summary: dict, objects) -> str:
     return "\n".join(lines)
 
 
+def _interval_cell(mean, ci, signed: bool = False) -> str:
+    f = "{:+.3f}" if signed else "{:.3f}"
+    return f.format(mean) + (f" [{f.format(ci[0])}, {f.format(ci[1])}]" if ci else "")
+
+
+def interval_table(summary: dict, objects) -> str:
+    """Markdown: the bar's methods' mean first hit (s) with its 95% bootstrap interval beside the paper's, and
+    each pair of the bar on the same throws (mean difference [interval]; throws better / worse / equal, sign-test
+    p)."""
+    from jaxnae.evaluate import BAR_PAIRS, PAPER_NAMES, PAPER_TABLE_I
+
+    objects = list(objects)
+    present = {m for obj in objects for m in summary["leading_time_s"][obj]}
+    methods = _method_order({m for pair in BAR_PAIRS for m in pair} & present)
+    pairs = [f"{a}-{b}" for a, b in BAR_PAIRS if a in present and b in present]
+    head = ["object", "throws"]
+    for m in methods:
+        head += [m] + ([f"paper {PAPER_NAMES[m]}"] if m in PAPER_NAMES else [])
+    head += [p.replace("-", " − ") for p in pairs]
+    lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
+    for obj in objects:
+        cells = [obj]
+        cells.append(str(next(iter(summary["leading_time_s"][obj].values()))["n"]))
+        for m in methods:
+            s = summary["leading_time_s"][obj].get(m)
+            cells.append(_interval_cell(s["mean"], summary["leading_time_ci95_s"][obj][m]) if s else "–")
+            if m in PAPER_NAMES:
+                paper = PAPER_TABLE_I[PAPER_NAMES[m]].get(obj)
+                cells.append(f"{paper[0]:.2f}" if paper else "–")
+        for p in pairs:
+            d = summary["leading_time_paired_s"][obj].get(p)
+            cells.append("–" if not d else _interval_cell(d["mean"], d["ci95"], signed=True)
+                         + f"; {d['better']} / {d['worse']} / {d['equal']}, p {d['sign_test_p']:.2g}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def goal_error_table(summary: dict, objects) -> str:
     """Markdown: goal error (cm, mean ± std over throws) 0.1/0.2/0.3 s before the goal, per method and object."""
     objects = list(objects)
@@ -118,6 +155,14 @@ def write(out: str, root: str, results: dict, summary: dict, gen: dict, samples:
         "svr and ekf are fitted on each object's training split (`python -m jaxnae.fitted`).\n",
         "## Table I: Leading Time (s), mean ± std over throws\n",
         table_i(summary, objects) + "\n",
+        "## How sure: 95% intervals over the throws\n",
+        "Each mean first hit of the bar's methods with its percentile-bootstrap interval over the throws "
+        "(10,000 resamples), beside the paper's Table I, and the bar's pairs compared throw by throw on the same "
+        "throws: the mean difference with its interval, the throws on which the first is better / worse / "
+        "equal, and the exact sign test over the untied ones. The interval covers only which throws were "
+        "drawn: not the training's seed-to-seed spread, nor the optimism of a file chosen on these same throws, "
+        "nor the paper's own uncertainty (its Table I gives a std over its test throws, not their number).\n",
+        interval_table(summary, objects) + "\n",
         "## Fig. 7/8: goal error against frames to the goal\n",
         "Mean (line) and ± one standard deviation (band) over the throws; the dashed line is 1 cm.\n",
         "![goal error against frames to goal](error_vs_frames_to_goal.png)\n",

@@ -30,12 +30,20 @@ def test_evaluate_writes_the_contracted_outputs(synthetic_root, tmp_path):
     on_disk = json.load(open(out / "metrics.json"))
     assert on_disk == json.loads(json.dumps(summary))
     assert set(on_disk) == {"leading_time_s", "leading_time_stay_s", "paper_table_i_s", "goal_error_m",
-                            "covariance_calibration"}
+                            "covariance_calibration", "leading_time_ci95_s", "leading_time_stay_ci95_s",
+                            "leading_time_paired_s"}
     # auto split: only the throw the checkpoints did not train on (the validation split of 12 files)
-    for key in ("leading_time_s", "leading_time_stay_s"):
+    for key, ci_key in (("leading_time_s", "leading_time_ci95_s"), ("leading_time_stay_s", "leading_time_stay_ci95_s")):
         for method in evaluate.METHODS:
             cell = on_disk[key]["Banana"][method]
             assert set(cell) == {"mean", "std", "n"} and cell["n"] == 1
+            assert on_disk[ci_key]["Banana"][method] is None  # no interval from one throw
+    paired = on_disk["leading_time_paired_s"]["Banana"]
+    assert set(paired) == {"nae_df-nae", "nae-newton"}
+    for name, d in paired.items():
+        a, b = (on_disk["leading_time_s"]["Banana"][m]["mean"] for m in name.split("-"))
+        assert d["n"] == 1 and d["mean"] == pytest.approx(a - b) and d["ci95"] is None
+        assert (d["better"], d["worse"], d["equal"]) == ((a > b) * 1, (a < b) * 1, (a == b) * 1)
     assert on_disk["paper_table_i_s"]["Banana"]["nae_df"] == {"mean": 0.30, "std": 0.09}
     assert set(on_disk["goal_error_m"]) == {"0.1", "0.2", "0.3"}
     assert set(on_disk["covariance_calibration"]["Banana"]) == {"ekf", "nae_df"}
@@ -61,6 +69,7 @@ def test_evaluate_writes_the_contracted_outputs(synthetic_root, tmp_path):
         assert gen[method]["Banana"]["Banana"] == pytest.approx(on_disk["leading_time_s"]["Banana"][method]["mean"])
     report = (out / "report.md").read_text()
     for text in ("paper NAE-DF", "jaxnae nae_df", "jaxnae svr", "jaxnae ekf", "χ²(3) expectation", "Fig. 9",
+                 "95% intervals", "nae_df − nae",
                  "generalization.png", "trajectories.png", "error_vs_frames_to_goal.png"):
         assert text in report
     for png in ("error_vs_frames_to_goal.png", "generalization.png", "trajectories.png"):

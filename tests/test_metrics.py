@@ -1,5 +1,7 @@
 import jax
 import numpy as np
+import pytest
+import scipy.stats
 from conftest import parabola
 
 from jaxnae import baselines, metrics
@@ -48,3 +50,40 @@ def test_newton_misses_a_drag_flight():
     pred = np.asarray(baselines.newton_goal_predictions(t, p, np.ones(120, np.float32), 120, 2))
     first, stay = metrics.leading_times(pred, t, p, 120)
     assert stay < 0.5 * (t[119] - t[9])
+
+
+def test_bootstrap_mean_interval_against_scipy_and_the_normal_theory():
+    rng = np.random.default_rng()
+    for n in (12, 67):
+        values = rng.exponential(0.2, n)  # skewed like Leading Times
+        lo, hi = metrics.bootstrap_mean_interval(values, resamples=50_000)
+        ref = scipy.stats.bootstrap((values,), np.mean, n_resamples=50_000, method="percentile",
+                                    rng=rng).confidence_interval
+        width = ref.high - ref.low
+        assert abs(lo - ref.low) < 0.05 * width and abs(hi - ref.high) < 0.05 * width
+        # a wrong answer fails: the spread of the throws, not of their mean, is about sqrt(n) times wider
+        assert hi - lo < 0.5 * 2 * 1.96 * values.std()
+    values = rng.normal(1.0, 0.3, 400)
+    lo, hi = metrics.bootstrap_mean_interval(values)
+    half = 1.96 * values.std(ddof=1) / np.sqrt(values.size)
+    np.testing.assert_allclose([lo, hi], [values.mean() - half, values.mean() + half], atol=0.1 * half)
+    assert metrics.bootstrap_mean_interval(values) == [lo, hi]  # seeded
+    assert metrics.bootstrap_mean_interval([0.3]) is None
+    with pytest.raises(ValueError, match="finite"):
+        metrics.bootstrap_mean_interval([0.1, np.nan])
+
+
+def test_paired_difference_counts_and_sign_test():
+    rng = np.random.default_rng()
+    b = rng.uniform(0.0, 0.4, 30)
+    a = b + rng.choice([-1 / 120, 0.0, 2 / 120], 30)
+    d = metrics.paired_difference(a, b)
+    better, worse = int(np.sum(a > b)), int(np.sum(a < b))
+    assert (d["better"], d["worse"], d["equal"], d["n"]) == (better, worse, 30 - better - worse, 30)
+    np.testing.assert_allclose(d["mean"], np.mean(a - b), rtol=1e-12)
+    assert d["ci95"] == metrics.bootstrap_mean_interval(a - b)
+    np.testing.assert_allclose(d["sign_test_p"], scipy.stats.binomtest(better, better + worse).pvalue, rtol=1e-12)
+    swapped = metrics.paired_difference(b, a)
+    assert (swapped["better"], swapped["worse"]) == (worse, better) and swapped["mean"] == pytest.approx(-d["mean"])
+    with pytest.raises(ValueError, match="one shape"):
+        metrics.paired_difference(a, b[:-1])
