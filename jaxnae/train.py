@@ -9,7 +9,8 @@ as one that was never interrupted.
 Written to ``--out``: ``metrics.jsonl`` (one line per epoch; epoch 0 is the starting point of a fine-tune),
 ``last.npz`` (everything needed to resume), ``best.npz`` (parameters with the best validation Leading Time
 from epoch ``--best-from-epoch`` on: the moving average of the parameters with ``--ema-epochs``) and
-``config.json``.
+``config.json``. ``--seeds 3,4,5`` trains one such run per seed, all in one vmapped program (``make_train(...,
+stacked=True)``), into ``OUT/seed3``, ``OUT/seed4``, ...
 """
 
 from __future__ import annotations
@@ -357,13 +358,19 @@ def _lr_factors(config: Config, tree):
     return tree._replace(nae=factors, noise_head=jax.tree.map(lambda _: scale, tree.noise_head), log_q=scale)
 
 
-def make_train(config: Config, train: TrainData, mesh: jax.sharding.Mesh | None = None):
+def make_train(config: Config, train: TrainData, mesh: jax.sharding.Mesh | None = None, stacked: bool = False):
     """(init, epoch) for this config and training data; both pure, epoch jitted.
 
     Data parallel over ``mesh`` (``jaxnae.sharding.make_mesh``; default: one device, the N = 1 mesh of the
     same code): the training throws and the state are replicated on every device, each minibatch's throws
     are split over the devices, and the compiler reduces the gradients. The minibatch size must divide by
     the number of devices. The result equals the one-device run up to float rounding.
+
+    ``stacked``: ``epoch`` takes S runs' states stacked on a leading axis (``stack_states`` of S ``init``
+    results, e.g. S seeds) and advances each by one epoch in one program (``jax.vmap``), every metric [S].
+    Each run draws from its own key as it would alone, so run s ends as its single run does up to float
+    rounding; on a GPU, whose time goes to launching the many small kernels of the recurrences, S runs cost
+    far less than S times one.
     """
     mesh = sharding.make_mesh(1) if mesh is None else mesh
     mconf, lconf, aconf = model_config(config), loss_config(config), augment_config(config)
@@ -434,7 +441,8 @@ def make_train(config: Config, train: TrainData, mesh: jax.sharding.Mesh | None 
         return TrainState(_join_norm(trainable, norm), opt_state, state.epoch + 1, state.key), out
 
     everywhere = sharding.replicated(mesh)
-    jitted = jax.jit(epoch_on_mesh, in_shardings=(everywhere, everywhere), out_shardings=everywhere)
+    program = jax.vmap(epoch_on_mesh, in_axes=(0, None)) if stacked else epoch_on_mesh
+    jitted = jax.jit(program, in_shardings=(everywhere, everywhere), out_shardings=everywhere)
 
     def epoch(state: TrainState):
         """One epoch: (state, metrics); ``state`` replicated over the mesh (host arrays are placed there).
@@ -443,6 +451,16 @@ def make_train(config: Config, train: TrainData, mesh: jax.sharding.Mesh | None 
 
     epoch.lower = lambda state: jitted.lower(sharding.replicate(state, mesh), placed)
     return init, epoch
+
+
+def stack_states(states: list) -> TrainState:
+    """S runs' states (same model and config) as one with a leading [S] axis on every leaf."""
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *states)
+
+
+def state_of(stacked: TrainState, i: int) -> TrainState:
+    """Run ``i``'s state out of ``stack_states``."""
+    return jax.tree.map(lambda x: x[i], stacked)
 
 
 def validation_leading_time(params, mconf: predictors.ModelConfig, val: data.Trajectories) -> dict:
@@ -587,29 +605,23 @@ def train_subset(train: data.Dataset, fraction: float, seed: int) -> data.Datase
     return data.select(train, np.sort(np.random.default_rng([seed, 1]).permutation(n)[:keep]))
 
 
-def run(config: Config, resume: bool = False, progress: bool = True, time_limit_s: float = 0.0,
-        target_lt_s: float = 0.0, devices: int = 1) -> dict:
-    """Train to ``config.epochs``, writing into ``config.out``; returns the last epoch's metrics.
+def seed_configs(config: Config, seeds: list | None) -> list:
+    """The config of each run: ``config`` itself without ``seeds``; with them one per seed, each writing into
+    ``OUT/seed<S>`` (a folder like any single run's: config.json, metrics.jsonl, last.npz, best.npz)."""
+    if seeds is None:
+        return [config]
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds {seeds}: give one or more distinct seeds")
+    if config.data is None:
+        raise ValueError("--seeds: needs --data (simulated throws are drawn from the run's seed, so the seeds "
+                         "would not train on the same throws)")
+    return [config._replace(seed=int(s), out=os.path.join(config.out, f"seed{int(s)}")) for s in seeds]
 
-    Stops cleanly earlier (``resume`` continues) after ``time_limit_s`` of wall time, or once a validation
-    Leading Time reaches ``target_lt_s``, where these are > 0. ``devices``: data parallel over that many
-    devices (``jaxnae.sharding``; the batch size must divide); checkpoints do not depend on it.
-    """
-    from tqdm import tqdm
 
-    check_config(config)
-    root = training_root(config)
-    train_ds, val_ds, skipped = load_training_data(config._replace(data=root))
-    source = {name: data.throw_source(root, name) for name in objects_of(config)}  # what train_names refer to
-    for path, reason in skipped:
-        print(f"skipped {reason}", file=sys.stderr)
-    train = prepare(train_ds.trajectories, config.causal_window, config.orientation_input)
-    n_train = int(train.inputs.shape[0])
-    mesh = sharding.make_mesh(devices)
-    init, epoch_fn = make_train(config, train, mesh)
-    mconf = model_config(config)
+def _start(config: Config, init, mconf: predictors.ModelConfig, resume: bool) -> tuple:
+    """(state, best, resumed) of one run: fresh (or warm-started from ``init_from``), or its last.npz."""
     state = init(jax.random.PRNGKey(config.seed))
-    last_path, best_path = os.path.join(config.out, "last.npz"), os.path.join(config.out, "best.npz")
+    last_path = os.path.join(config.out, "last.npz")
     best = {"val_leading_time_s": -1.0}
     resumed = resume and os.path.exists(last_path)  # --resume before the first epoch was saved starts afresh
     if resumed:
@@ -627,63 +639,122 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
         print(f"resumed from {last_path} at epoch {int(state.epoch)}", file=sys.stderr)
     elif config.init_from:
         state = init(jax.random.PRNGKey(config.seed), _warm_start(state.params, config.init_from))
-    os.makedirs(config.out, exist_ok=True)
-    atomic.write_json(os.path.join(config.out, "config.json"), config._asdict())
-    log_path = os.path.join(config.out, "metrics.jsonl")
-    if not resumed and os.path.exists(log_path):
-        os.remove(log_path)
-    bar = tqdm(total=config.epochs, initial=int(state.epoch), disable=not progress,
-               desc=f"{config.model} {config.object}")
-    row = {}
+    return state, best, resumed
 
-    def log(row: dict) -> None:
-        with open(log_path, "a") as f:
+
+def run(config: Config, resume: bool = False, progress: bool = True, time_limit_s: float = 0.0,
+        target_lt_s: float = 0.0, devices: int = 1, seeds: list | None = None):
+    """Train to ``config.epochs``, writing into ``config.out``; returns the last epoch's metrics.
+
+    Stops cleanly earlier (``resume`` continues) after ``time_limit_s`` of wall time, or once a validation
+    Leading Time reaches ``target_lt_s``, where these are > 0. ``devices``: data parallel over that many
+    devices (``jaxnae.sharding``; the batch size must divide); checkpoints do not depend on it.
+
+    ``seeds``: one run per seed on the same throws, stepped together in one program (``make_train(...,
+    stacked=True)``), each in ``OUT/seed<S>`` (``seed_configs``); returns the list of their last rows. A run
+    whose loss turns non-finite stops there, keeping its last good checkpoint, while the others go on; the
+    FloatingPointError naming it comes once they are done.
+    """
+    from tqdm import tqdm
+
+    check_config(config)
+    configs = seed_configs(config, seeds)
+    several = seeds is not None
+    if several and (target_lt_s > 0 or devices != 1):
+        raise ValueError("--seeds: runs on one device without a target Leading Time (train one seed for those)")
+    root = training_root(config)
+    train_ds, val_ds, skipped = load_training_data(config._replace(data=root))
+    source = {name: data.throw_source(root, name) for name in objects_of(config)}  # what train_names refer to
+    for path, reason in skipped:
+        print(f"skipped {reason}", file=sys.stderr)
+    train = prepare(train_ds.trajectories, config.causal_window, config.orientation_input)
+    n_train = int(train.inputs.shape[0])
+    mesh = sharding.make_mesh(devices)
+    init, epoch_fn = make_train(config, train, mesh, stacked=several)
+    mconf = model_config(config)
+    started = [_start(c, init, mconf, resume) for c in configs]
+    states = [s for s, _, _ in started]
+    bests = [b for _, b, _ in started]
+    epochs_done = sorted({int(s.epoch) for s in states})
+    if len(epochs_done) > 1:
+        raise ValueError("--seeds: the runs are at different epochs (" + ", ".join(
+            f"{c.out}: {int(s.epoch)}" for c, s in zip(configs, states)) + "); resume each alone to the same epoch")
+    for c, (_, _, resumed) in zip(configs, started):
+        os.makedirs(c.out, exist_ok=True)
+        atomic.write_json(os.path.join(c.out, "config.json"), c._asdict())
+        log_path = os.path.join(c.out, "metrics.jsonl")
+        if not resumed and os.path.exists(log_path):
+            os.remove(log_path)
+    what = f"{config.model} {config.object}" + (f" seeds {','.join(str(c.seed) for c in configs)}" if several else "")
+    bar = tqdm(total=config.epochs, initial=epochs_done[0], disable=not progress, desc=what)
+
+    def log(c: Config, row: dict) -> None:
+        with open(os.path.join(c.out, "metrics.jsonl"), "a") as f:
             f.write(json.dumps(row) + "\n")
 
-    def validate(state: TrainState, row: dict, best: dict) -> dict:
+    def validate(c: Config, state: TrainState, row: dict, best: dict) -> dict:
         """Add the validation Leading Times of ``state`` to ``row``; returns the best so far (best.npz written)."""
-        params = sharding.to_host(evaluated_params(config, state))
+        params = sharding.to_host(evaluated_params(c, state))
         row.update(validation_leading_time(params, mconf, val_ds.trajectories))
-        if row["epoch"] < config.best_from_epoch or row["val_leading_time_s"] <= best["val_leading_time_s"]:
+        if row["epoch"] < c.best_from_epoch or row["val_leading_time_s"] <= best["val_leading_time_s"]:
             return best
         best = {"val_leading_time_s": row["val_leading_time_s"],
                 "val_leading_time_stay_s": row["val_leading_time_stay_s"], "epoch": row["epoch"]}
-        checkpoint.save(best_path, {"params": params},
-                        _meta(config, row["epoch"], {"kind": "params", "validation": best, "n_train": n_train,
-                                                     "train_names": list(train_ds.names), "data_source": source}))
+        checkpoint.save(os.path.join(c.out, "best.npz"), {"params": params},
+                        _meta(c, row["epoch"], {"kind": "params", "validation": best, "n_train": n_train,
+                                                "train_names": list(train_ds.names), "data_source": source}))
         return best
 
-    if config.init_from and int(state.epoch) == 0:  # where a fine-tune starts: the first point of its curve
-        row = {"epoch": 0}
-        best = validate(state, row, best)
-        log(row)
+    rows = [{} for _ in configs]
+    if config.init_from and epochs_done[0] == 0:  # where a fine-tune starts: the first point of its curve
+        for i, c in enumerate(configs):
+            rows[i] = {"epoch": 0}
+            bests[i] = validate(c, states[i], rows[i], bests[i])
+            log(c, rows[i])
+    live = list(range(len(configs)))  # the runs still training
+    failed = []  # messages of the runs stopped on a non-finite loss
     began = time.perf_counter()
-    while int(state.epoch) < config.epochs:
+    while live and int(states[live[0]].epoch) < config.epochs:
         if time_limit_s > 0 and time.perf_counter() - began > time_limit_s:
-            print(f"time limit reached at epoch {int(state.epoch)}; continue with --resume", file=sys.stderr)
+            print(f"time limit reached at epoch {int(states[live[0]].epoch)}; continue with --resume",
+                  file=sys.stderr)
             break
         start = time.perf_counter()
-        new_state, out = epoch_fn(state)
-        out = {k: float(v) for k, v in out.items()}
-        epoch = int(new_state.epoch)
-        if not all(math.isfinite(v) for v in out.values()):
-            bar.close()
-            raise FloatingPointError(
-                f"epoch {epoch}: loss is not finite ({out}); stopped, keeping the last good checkpoint {last_path}")
-        state = new_state
-        row = {"epoch": epoch, **out, "epoch_time_s": time.perf_counter() - start}
-        if epoch % config.eval_every == 0 or epoch == config.epochs:
-            best = validate(state, row, best)
-        checkpoint.save(last_path, sharding.to_host(state._asdict()),
-                        _meta(config, epoch, {"kind": "train_state", "best": best, "n_train": n_train}))
-        log(row)
-        bar.set_postfix(loss=f"{out['loss']:.4g}", val_lt=f"{best['val_leading_time_s']:.3f}")
+        if several:
+            new, outs = epoch_fn(stack_states([states[i] for i in live]))
+            news = [state_of(new, j) for j in range(len(live))]
+            outs = [{k: float(v[j]) for k, v in outs.items()} for j in range(len(live))]
+        else:
+            new, out = epoch_fn(states[0])
+            news, outs = [new], [{k: float(v) for k, v in out.items()}]
+        took = time.perf_counter() - start
+        for i, new, out in zip(list(live), news, outs):
+            c, epoch = configs[i], int(new.epoch)
+            last_path = os.path.join(c.out, "last.npz")
+            if not all(math.isfinite(v) for v in out.values()):
+                failed.append(f"{'seed ' + str(c.seed) + ', ' if several else ''}epoch {epoch}: loss is not finite "
+                              f"({out}); stopped, keeping the last good checkpoint {last_path}")
+                live.remove(i)
+                continue
+            states[i] = new
+            rows[i] = {"epoch": epoch, **out, "epoch_time_s": took, **({"runs_stepped": len(news)} if several else {})}
+            if epoch % config.eval_every == 0 or epoch == config.epochs:
+                bests[i] = validate(c, new, rows[i], bests[i])
+            checkpoint.save(last_path, sharding.to_host(new._asdict()),
+                            _meta(c, epoch, {"kind": "train_state", "best": bests[i], "n_train": n_train}))
+            log(c, rows[i])
+        if failed and not several:
+            break
+        bar.set_postfix(loss=" ".join(f"{rows[i]['loss']:.4g}" for i in live),
+                        val_lt=" ".join(f"{bests[i]['val_leading_time_s']:.3f}" for i in live))
         bar.update(1)
-        if 0 < target_lt_s <= row.get("val_leading_time_s", -1.0):
-            row["elapsed_s"] = time.perf_counter() - began
+        if 0 < target_lt_s <= rows[0].get("val_leading_time_s", -1.0):
+            rows[0]["elapsed_s"] = time.perf_counter() - began
             break
     bar.close()
-    return row
+    if failed:
+        raise FloatingPointError("; ".join(failed))
+    return rows if several else rows[0]
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -703,7 +774,20 @@ def _parser() -> argparse.ArgumentParser:
                    help="data parallel over this many devices (jaxnae.sharding; the batch size must divide)")
     p.add_argument("--time-limit", type=float, default=0.0,
                    help="seconds of training after which to stop cleanly (resume later with --resume); 0: none")
+    p.add_argument("--seeds", type=_seed_list, default=None,
+                   help="comma-separated seeds, e.g. 3,4,5: one run per seed (in place of --seed) on the same "
+                        "throws, stepped together in one program (vmapped), each written to OUT/seed<S>")
     return p
+
+
+def _seed_list(text: str) -> list:
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated integers, e.g. 3,4,5") from None
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected one or more distinct seeds")
+    return seeds
 
 
 def main(argv=None) -> int:
@@ -726,12 +810,13 @@ def main(argv=None) -> int:
         print(f"error: --data {config.data} is not a folder; expected {DATA_HELP}", file=sys.stderr)
         return 2
     try:
-        row = run(config, resume=args.resume, progress=not args.no_progress, time_limit_s=args.time_limit,
-                  devices=args.devices)
+        rows = run(config, resume=args.resume, progress=not args.no_progress, time_limit_s=args.time_limit,
+                   devices=args.devices, seeds=args.seeds)
     except (data.DataError, FloatingPointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    print(json.dumps(row))
+    for row in rows if args.seeds is not None else [rows]:
+        print(json.dumps(row))
     return 0
 
 

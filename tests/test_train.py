@@ -8,6 +8,7 @@ import sys
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -453,3 +454,118 @@ def test_several_objects_train_together_each_with_its_own_split(synthetic_root, 
         train.load_training_data(train.Config(data=None, object="Banana,Gourd"))
     with pytest.raises(data.DataError, match="trimmed_Bottle_<N>"):
         train.load_training_data(both._replace(object="Banana,Bottle"))
+
+
+def _seed_config(root, out, model="nae", **kw):
+    return train.Config(data=root, object="Banana", model=model, out=str(out), width=16, layers=1, splits=1,
+                        batch_size=4, **{"epochs": 3, "eval_every": 1, **kw})
+
+
+def test_stacked_epoch_of_nae_df_steps_each_seed_as_alone(synthetic_root, tmp_path):
+    config = _seed_config(synthetic_root, tmp_path / "x", "nae_df")
+    tr = train.prepare(train.load_training_data(config)[0].trajectories)
+    init, epoch = train.make_train(config, tr)
+    _, stacked_epoch = train.make_train(config, tr, stacked=True)
+    starts = [init(jax.random.PRNGKey(s)) for s in (2, 5)]
+    together, out = stacked_epoch(stacked_epoch(train.stack_states(starts))[0])
+    assert out["loss"].shape == (2,) and out["L4"].shape == (2,)
+    for i, start in enumerate(starts):
+        alone, alone_out = epoch(epoch(start)[0])
+        np.testing.assert_allclose(out["loss"][i], alone_out["loss"], rtol=1e-4)
+        assert int(train.state_of(together, i).epoch) == int(alone.epoch) == 2
+        for a, b in zip(jax.tree.leaves(train.state_of(together, i).params), jax.tree.leaves(alone.params),
+                        strict=True):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-6)
+    assert not np.allclose(out["loss"][0], out["loss"][1])
+
+
+def test_seeds_stepped_together_end_as_each_run_alone(synthetic_root, tmp_path):
+    rows = train.run(_seed_config(synthetic_root, tmp_path / "together"), progress=False, seeds=[0, 3])
+    assert [r["epoch"] for r in rows] == [3, 3] and all(r["runs_stepped"] == 2 for r in rows)
+    alone = {s: train.run(_seed_config(synthetic_root, tmp_path / f"alone{s}", seed=s), progress=False)
+             for s in (0, 3)}
+    for s in (0, 3):
+        folder = tmp_path / "together" / f"seed{s}"
+        assert json.load(open(folder / "config.json"))["seed"] == s
+        assert checkpoint.read_meta(str(folder / "last.npz"))["config"]["seed"] == s
+        for a, b in zip(_leaves(str(folder / "last.npz")), _leaves(str(tmp_path / f"alone{s}" / "last.npz"))):
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+        together = [json.loads(line) for line in open(folder / "metrics.jsonl")]
+        single = [json.loads(line) for line in open(tmp_path / f"alone{s}" / "metrics.jsonl")]
+        assert [r["epoch"] for r in together] == [1, 2, 3]
+        np.testing.assert_allclose([r["loss"] for r in together], [r["loss"] for r in single], rtol=1e-4)
+        assert "val_leading_time_s" in together[-1] and (folder / "best.npz").exists()
+    # each seed its own key: the two runs differ (a program that gave both one stream would fail here)
+    differs = [not np.allclose(a, b) for a, b in zip(_leaves(str(tmp_path / "together" / "seed0" / "last.npz")),
+                                                    _leaves(str(tmp_path / "together" / "seed3" / "last.npz")))]
+    assert all(differs)
+
+
+class _Clock:
+    """perf_counter that moves 1 s a call: a time limit of 2.5 s stops a run after exactly one epoch."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def perf_counter(self):
+        self.now += 1.0
+        return self.now
+
+
+def test_seeds_stopped_by_the_time_limit_resume_to_the_uninterrupted_runs(synthetic_root, tmp_path, monkeypatch):
+    ref = train.run(_seed_config(synthetic_root, tmp_path / "ref"), progress=False, seeds=[1, 2])
+    out = tmp_path / "cut"
+    with monkeypatch.context() as m:
+        m.setattr(train, "time", _Clock())
+        train.run(_seed_config(synthetic_root, out), progress=False, seeds=[1, 2], time_limit_s=2.5)
+    assert [checkpoint.read_meta(str(out / f"seed{s}" / "last.npz"))["epoch"] for s in (1, 2)] == [1, 1]
+    rows = train.run(_seed_config(synthetic_root, out), progress=False, seeds=[1, 2], resume=True)
+    assert [r["epoch"] for r in rows] == [3, 3] and [r["loss"] for r in rows] == [r["loss"] for r in ref]
+    for s in (1, 2):
+        for name in ("last.npz", "best.npz"):
+            for a, b in zip(_leaves(str(tmp_path / "ref" / f"seed{s}" / name)), _leaves(str(out / f"seed{s}" / name))):
+                np.testing.assert_array_equal(a, b)
+        assert len((out / f"seed{s}" / "metrics.jsonl").read_text().splitlines()) == 3
+    # a seed added to runs already under way would start at epoch 0 beside them: refused, naming each folder
+    with pytest.raises(ValueError, match=r"different epochs.*seed1: 3.*seed5: 0"):
+        train.run(_seed_config(synthetic_root, out, epochs=3), progress=False, seeds=[1, 5], resume=True)
+
+
+def test_a_seed_whose_loss_turns_non_finite_stops_alone(synthetic_root, tmp_path, monkeypatch):
+    made = train.make_train
+
+    def poisoned(*args, **kwargs):  # the second run's loss is NaN from its second epoch on
+        init, epoch = made(*args, **kwargs)
+
+        def bad_epoch(state):
+            new, out = epoch(state)
+            return new, {**out, "loss": out["loss"].at[1].set(jnp.where(new.epoch[1] >= 2, jnp.nan, out["loss"][1]))}
+        return init, bad_epoch
+
+    monkeypatch.setattr(train, "make_train", poisoned)
+    out = tmp_path / "runs"
+    with pytest.raises(FloatingPointError, match=r"seed 7, epoch 2: loss is not finite.*seed7.last\.npz"):
+        train.run(_seed_config(synthetic_root, out), progress=False, seeds=[6, 7])
+    assert checkpoint.read_meta(str(out / "seed7" / "last.npz"))["epoch"] == 1
+    assert checkpoint.read_meta(str(out / "seed6" / "last.npz"))["epoch"] == 3
+    assert [json.loads(line)["epoch"] for line in open(out / "seed6" / "metrics.jsonl")] == [1, 2, 3]
+    assert all(np.isfinite(x).all() for x in _leaves(str(out / "seed7" / "last.npz")))
+
+
+def test_seeds_flag_writes_a_folder_per_seed_and_refuses_what_it_cannot_run(synthetic_root, tmp_path, capsys):
+    out = tmp_path / "cli"
+    code = train.main(["--data", synthetic_root, "--object", "Banana", "--model", "nae", "--out", str(out),
+                       "--no-progress", *TINY, "--epochs", "1", "--seeds", "4,9"])
+    assert code == 0
+    printed = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [r["epoch"] for r in printed] == [1, 1]
+    assert sorted(os.listdir(out)) == ["seed4", "seed9"]
+    for bad, message in [("4,4", "distinct"), ("4,x", "comma-separated integers")]:
+        with pytest.raises(SystemExit):
+            train.main(["--data", synthetic_root, "--out", str(tmp_path / "no"), "--seeds", bad])
+        assert message in capsys.readouterr().err
+    with pytest.raises(ValueError, match="needs --data"):
+        train.run(train.Config(out=str(tmp_path / "no")), seeds=[1, 2])
+    with pytest.raises(ValueError, match="one device without a target"):
+        train.run(_seed_config(synthetic_root, tmp_path / "no"), seeds=[1, 2], target_lt_s=0.2)
+    assert not (tmp_path / "no").exists()

@@ -3,6 +3,8 @@
 # side on one GPU, each time-boxed by the trainer (--time-limit, a clean stop).
 # RUNS: space-separated [MODEL:]OBJECT:SEED[:EPOCHS[:W]] (MODEL nae_df, the default, or nae; EPOCHS 300 by default;
 # W: the run's --start-window, the trainer's default if not given, else named in the run's folder as _wW).
+# SEED may be a list, 3,4,5: one process trains those seeds stepped together (the trainer's --seeds, vmapped),
+# in a folder named s3-4-5 with one subfolder seed<S> per seed.
 # Needs the real data in the ignored .gpu/data/origin: carry [".gpu"]. A run whose folder the previous call sent
 # back (unpacked into .gpu/runs5/) is resumed. Comes back as runs5_<k>.tar, two runs each: config, metrics, log,
 # last.npz whole (to resume), best.npz compacted to float16 (the shipped format) as best.f16.npz.
@@ -17,24 +19,39 @@ names=""
 for r in $RUNS; do
   IFS=: read -r a b c d e <<< "$r"
   case $a in nae|nae_df) model=$a; obj=$b; seed=$c; epochs=${d:-300}; w=$e;; *) model=nae_df; obj=$a; seed=$b; epochs=${c:-300}; w=$d;; esac
-  if [ $model = nae_df ]; then name=wf1_${obj}_s$seed; extra="--w-filter 1.0"; else name=nae_${obj}_s$seed; extra=""; fi
+  tag=${seed//,/-}
+  if [ $model = nae_df ]; then name=wf1_${obj}_s$tag; extra="--w-filter 1.0"; else name=nae_${obj}_s$tag; extra=""; fi
   [ -n "$w" ] && name=${name}_w$w && extra="$extra --start-window $w"
-  resume=""; [ -f $R/$name/last.npz ] && resume="--resume"
+  resume=""; [ -n "$(find $R/$name -name last.npz 2>/dev/null)" ] && resume="--resume"
+  if [ "$tag" = "$seed" ]; then seeds="--seed $seed"; else seeds="--seeds $seed"; fi
   names="$names $name"
   python3 -m jaxnae.train --data .gpu/data/origin --object $obj --model $model --out $R/$name $extra $resume \
-    --epochs $epochs --eval-every 10 --seed $seed --no-progress --time-limit ${T:-470} >> $R/$name.log 2>&1 &
+    --epochs $epochs --eval-every 10 $seeds --no-progress --time-limit ${T:-470} >> $R/$name.log 2>&1 &
 done
 wait
 date -u
-k=0; group=""
+for b in $(find $R -name best.npz); do  # the shipped format, a sixth of the size
+  python3 -c "from jaxnae import checkpoint; checkpoint.compact('$b', '${b%.npz}.f16.npz')" && rm $b
+done
+# what comes back: two runs a tar (a run of several seeds counts as one per seed, its log with its first);
+# a unit's paths are joined by '+'
+units=""
 for name in $names; do
-  d=$R/$name
-  if [ -f $d/best.npz ]; then
-    python3 -c "from jaxnae import checkpoint; checkpoint.compact('$d/best.npz', '$d/best.f16.npz')" && rm $d/best.npz
-  fi
-  group="$group $name $name.log"
-  if [ $(echo $group | wc -w) -ge 4 ]; then k=$((k + 1)); tar -C $R -cf $OUT/runs5_$k.tar $group; group=""; fi
+  subs=$(cd $R && find $name -mindepth 1 -maxdepth 1 -type d -name 'seed*' | sort)
+  if [ -z "$subs" ]; then units="$units $name+$name.log"; continue; fi
+  first=1
+  for sub in $subs; do
+    if [ $first = 1 ]; then units="$units $sub+$name.log"; first=0; else units="$units $sub"; fi
+  done
+done
+k=0; group=""; n=0
+for unit in $units; do
+  group="$group ${unit//+/ }"; n=$((n + 1))
+  if [ $n = 2 ]; then k=$((k + 1)); tar -C $R -cf $OUT/runs5_$k.tar $group; group=""; n=0; fi
 done
 [ -n "$group" ] && tar -C $R -cf $OUT/runs5_$((k + 1)).tar $group
 ls -la $OUT
-for name in $names; do echo "$name: $(tail -n 1 $R/$name/metrics.jsonl | cut -c1-200)"; tail -n 2 $R/$name.log | cut -c1-300; done
+for name in $names; do
+  for m in $(find $R/$name -name metrics.jsonl | sort); do echo "${m#$R/}: $(tail -n 1 $m | cut -c1-200)"; done
+  tail -n 2 $R/$name.log | cut -c1-300
+done
