@@ -1,11 +1,13 @@
 """Training speed: throws per second through a training step, and time to reach a validation Leading Time.
 
-    python -m benchmarks.train_throughput --data DIR --object Banana --json OUT.json [--torch] [--time-to-lt 0.25
-        [--max-epochs 200] [--fine-tune-epochs 40]]
+    python -m benchmarks.train_throughput --data DIR --object Banana --json OUT.json [--torch] [--stacked 1 4 8]
+        [--time-to-lt 0.25 [--max-epochs 200] [--fine-tune-epochs 40]]
 
 Rows of OUT.json (``{"machine": …, "date": …, "rows": [...]}``):
-- ``{"impl": "jaxnae", "model": "nae"|"nae_df", "device", "batch", "throws_per_s", "epoch_s", "compile_s"}``:
-  median over ``--epochs`` timed epochs after one warm-up epoch (which includes compilation);
+- ``{"impl": "jaxnae", "model": "nae"|"nae_df", "device", "batch", "seeds", "throws_per_s", "epoch_s",
+  "compile_s"}``: median over ``--epochs`` timed epochs after one warm-up epoch (which includes compilation);
+  ``seeds`` runs stacked in one program (``--stacked``, the trainer's ``--seeds``), ``throws_per_s`` counting
+  every seed's throws;
 - ``{"impl": "torch", …}`` with ``--torch`` where PyTorch is installed: the same architecture (FC+tanh encoder,
   2 × 128 LSTM, FC decoder), the same teacher-forced pass plus ``splits`` free-running rollouts to the end of
   each throw, MSE, Adam, run eagerly the way a PyTorch training loop runs;
@@ -41,12 +43,14 @@ def _machine() -> dict:
             "host": platform.processor() or platform.machine(), "jax": jax.__version__}
 
 
-def jax_rows(config: train.Config, epochs: int) -> list:
+def jax_rows(config: train.Config, epochs: int, seeds: int = 1) -> list:
     train_ds, _, _ = train.load_training_data(config)
     prepared = train.prepare(train_ds.trajectories)
     n = int(prepared.inputs.shape[0])
-    init, epoch = train.make_train(config, prepared)
+    init, epoch = train.make_train(config, prepared, stacked=seeds > 1)
     state = init(jax.random.PRNGKey(0))
+    if seeds > 1:
+        state = train.stack_states([init(jax.random.PRNGKey(s)) for s in range(seeds)])
     start = time.perf_counter()
     state, _ = epoch(state)
     jax.block_until_ready(state.params)
@@ -60,7 +64,8 @@ def jax_rows(config: train.Config, epochs: int) -> list:
     per_epoch = statistics.median(times)
     used = train.steps_per_epoch(config, n) * min(config.batch_size, n)
     return [{"impl": "jaxnae", "model": config.model, "device": jax.devices()[0].platform, "batch": config.batch_size,
-             "throws_per_s": used / per_epoch, "epoch_s": per_epoch, "compile_s": compile_s, "n_train": n}]
+             "seeds": seeds, "throws_per_s": seeds * used / per_epoch, "epoch_s": per_epoch, "compile_s": compile_s,
+             "n_train": n}]
 
 
 def torch_rows(config: train.Config, epochs: int) -> list:
@@ -171,12 +176,13 @@ def time_to_lt(config: train.Config, target: float, fine_tune_epochs: int = 0) -
 def markdown(result: dict) -> str:
     m = result["machine"]
     lines = [f"Machine: {m['device']} ({m['platform']}, {m['cpus']} CPUs, jax {m['jax']}), {result['date']}.", "",
-             "| impl | model | device | batch | throws/s | epoch (s) | first epoch incl. compile (s) |",
-             "|---|---|---|---|---|---|---|"]
+             "| impl | model | device | batch | seeds stacked | throws/s | epoch (s) | first epoch incl. compile (s) |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         if r.get("kind") == "time_to_lt":
             continue
-        lines.append(f"| {r['impl']} | {r['model']} | {r['device']} | {r['batch']} | {r['throws_per_s']:.1f} | "
+        lines.append(f"| {r['impl']} | {r['model']} | {r['device']} | {r['batch']} | {r.get('seeds', 1)} | "
+                     f"{r['throws_per_s']:.1f} | "
                      f"{r['epoch_s']:.2f} | {r['compile_s']:.1f} |")
     for r in result["rows"]:
         if r.get("kind") == "time_to_lt":
@@ -199,16 +205,22 @@ def main(argv=None) -> int:
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--epochs", type=int, default=3, help="timed epochs per model")
     p.add_argument("--torch", action="store_true", help="also time the PyTorch version (needs torch)")
+    p.add_argument("--stacked", type=int, nargs="+", default=[1],
+                   help="time each model with this many seeds stacked in one program (the trainer's --seeds)")
     p.add_argument("--time-to-lt", type=float, default=0.0, help="also train NAE until this validation LT (s)")
     p.add_argument("--max-epochs", type=int, default=200, help="epoch budget (schedule length) for --time-to-lt")
     p.add_argument("--fine-tune-epochs", type=int, default=0,
                    help="--time-to-lt: if the target is not reached, fine-tune the best checkpoint this many epochs")
     args = p.parse_args(argv)
+    if min(args.stacked) < 1:
+        p.error(f"--stacked {args.stacked}: every count must be at least 1")
     base = train.Config(data=args.data, object=args.object, batch_size=args.batch_size)
     rows = []
     for model in args.models:
-        rows += jax_rows(base._replace(model=model, w_filter=0.05 if model == "nae_df" else 0.0), args.epochs)
-        print(rows[-1], flush=True)
+        for seeds in args.stacked:
+            rows += jax_rows(base._replace(model=model, w_filter=0.05 if model == "nae_df" else 0.0), args.epochs,
+                             seeds)
+            print(rows[-1], flush=True)
     if args.torch:
         try:
             rows += torch_rows(base._replace(model="nae"), args.epochs)

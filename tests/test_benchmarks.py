@@ -336,3 +336,21 @@ def test_paired_seeds_keeps_a_start_window_variant_apart(tmp_path, capsys):
         (tmp_path / "nae_Paige_s0_w4.config.json").read_text())
     assert paired_seeds.main(["--runs", *paths, str(clash)]) == 2
     assert "two nae runs of Paige start_window=4 seed 0" in capsys.readouterr().err
+
+
+def test_train_throughput_counts_every_stacked_seed(synthetic_root):
+    from benchmarks import train_throughput
+    from jaxnae import train
+
+    config = train.Config(data=synthetic_root, object="Banana", model="nae", width=16, layers=1, splits=1,
+                          batch_size=4)
+    one, = train_throughput.jax_rows(config, epochs=1)
+    two, = train_throughput.jax_rows(config, epochs=1, seeds=2)
+    used = train.steps_per_epoch(config, one["n_train"]) * 4
+    assert one["seeds"] == 1 and one["throws_per_s"] == pytest.approx(used / one["epoch_s"])
+    assert two["seeds"] == 2 and two["throws_per_s"] == pytest.approx(2 * used / two["epoch_s"])
+    table = train_throughput.markdown({"machine": {"device": "cpu", "platform": "cpu", "cpus": 2, "jax": "x"},
+                                       "date": "d", "rows": [one, two]})
+    assert "| jaxnae | nae | cpu | 4 | 2 |" in table
+    with pytest.raises(SystemExit):
+        train_throughput.main(["--data", synthetic_root, "--json", "x.json", "--stacked", "0"])
