@@ -369,8 +369,8 @@ def make_train(config: Config, train: TrainData, mesh: jax.sharding.Mesh | None 
     ``stacked``: ``epoch`` takes S runs' states stacked on a leading axis (``stack_states`` of S ``init``
     results, e.g. S seeds) and advances each by one epoch in one program (``jax.vmap``), every metric [S].
     Each run draws from its own key as it would alone, so run s ends as its single run does up to float
-    rounding; on a GPU, whose time goes to launching the many small kernels of the recurrences, S runs cost
-    far less than S times one.
+    rounding. On a GPU S runs cost far less than S times one (Banana NAE-DF on an H200: 4 stacked 2.16 s an
+    epoch, 8 stacked 2.70 s; README, "Training").
     """
     mesh = sharding.make_mesh(1) if mesh is None else mesh
     mconf, lconf, aconf = model_config(config), loss_config(config), augment_config(config)
