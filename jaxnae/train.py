@@ -743,8 +743,6 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
             checkpoint.save(last_path, sharding.to_host(new._asdict()),
                             _meta(c, epoch, {"kind": "train_state", "best": bests[i], "n_train": n_train}))
             log(c, rows[i])
-        if failed and not several:
-            break
         bar.set_postfix(loss=" ".join(f"{rows[i]['loss']:.4g}" for i in live),
                         val_lt=" ".join(f"{bests[i]['val_leading_time_s']:.3f}" for i in live))
         bar.update(1)
