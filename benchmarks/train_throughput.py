@@ -48,9 +48,8 @@ def jax_rows(config: train.Config, epochs: int, seeds: int = 1) -> list:
     prepared = train.prepare(train_ds.trajectories)
     n = int(prepared.inputs.shape[0])
     init, epoch = train.make_train(config, prepared, stacked=seeds > 1)
-    state = init(jax.random.PRNGKey(0))
-    if seeds > 1:
-        state = train.stack_states([init(jax.random.PRNGKey(s)) for s in range(seeds)])
+    state = (train.stack_states([init(jax.random.PRNGKey(s)) for s in range(seeds)]) if seeds > 1
+             else init(jax.random.PRNGKey(0)))
     start = time.perf_counter()
     state, _ = epoch(state)
     jax.block_until_ready(state.params)
