@@ -24,17 +24,20 @@ def _named_leaves(tree) -> dict:
     return {jax.tree_util.keystr(path): np.asarray(leaf) for path, leaf in leaves}
 
 
-def save(path: str, tree, meta: dict, dtype=None) -> None:
-    """Write ``tree`` and ``meta`` to ``path`` atomically; floating leaves cast to ``dtype`` if given."""
-    _write(path, _named_leaves(tree), meta, dtype)
+def save(path: str, tree, meta: dict, dtype=None, compressed: bool = True) -> None:
+    """Write ``tree`` and ``meta`` to ``path`` atomically; floating leaves cast to ``dtype`` if given.
+
+    ``compressed=False`` stores the arrays as they are: float32 weights shrink by only ~7% under zlib, which
+    costs ~0.2 s a 3 MB training state (this CPU), the trainer's per-epoch ``last.npz`` of every seed."""
+    _write(path, _named_leaves(tree), meta, dtype, compressed=compressed)
 
 
-def _write(path: str, arrays: dict, meta: dict, dtype=None, min_ndim: int = 0) -> None:
+def _write(path: str, arrays: dict, meta: dict, dtype=None, min_ndim: int = 0, compressed: bool = True) -> None:
     if dtype is not None:
         arrays = {k: v.astype(dtype) if np.issubdtype(v.dtype, np.floating) and v.ndim >= min_ndim else v
                   for k, v in arrays.items()}
     arrays[_META] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
-    atomic.write_npz(path, arrays, compressed=True, durable=True)
+    atomic.write_npz(path, arrays, compressed=compressed, durable=True)
 
 
 def _read(path: str, names=None) -> tuple[dict, dict]:

@@ -741,7 +741,9 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
             if epoch % config.eval_every == 0 or epoch == config.epochs:
                 bests[i] = validate(c, new, rows[i], bests[i])
             checkpoint.save(last_path, sharding.to_host(new._asdict()),
-                            _meta(c, epoch, {"kind": "train_state", "best": bests[i], "n_train": n_train}))
+                            _meta(c, epoch, {"kind": "train_state", "best": bests[i], "n_train": n_train}),
+                            compressed=False)  # written every epoch for every seed: zlib would cost more than it saves
+            rows[i]["wall_s"] = time.perf_counter() - began  # this process's clock: epochs, validations and saves
             log(c, rows[i])
         bar.set_postfix(loss=" ".join(f"{rows[i]['loss']:.4g}" for i in live),
                         val_lt=" ".join(f"{bests[i]['val_leading_time_s']:.3f}" for i in live))

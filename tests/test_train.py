@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+import zipfile
 
 import jax
 import jax.numpy as jnp
@@ -34,6 +35,14 @@ def test_short_training_lowers_the_loss(synthetic_root, tmp_path, model):
     last = train.run(config, progress=False)
     rows = [json.loads(line) for line in open(tmp_path / model / "metrics.jsonl")]
     assert [r["epoch"] for r in rows] == list(range(1, 31))
+    # wall_s: the process's clock after each epoch's validation and save, so it grows by at least the epoch itself
+    walls = np.array([r["wall_s"] for r in rows])
+    assert np.all(np.diff(walls) >= np.array([r["epoch_time_s"] for r in rows[1:]]))
+    # last.npz, rewritten every epoch, is stored without zlib; best.npz (a shipped file's source) is compressed
+    with zipfile.ZipFile(tmp_path / model / "last.npz") as z:
+        assert {i.compress_type for i in z.infolist()} == {zipfile.ZIP_STORED}
+    with zipfile.ZipFile(tmp_path / model / "best.npz") as z:
+        assert {i.compress_type for i in z.infolist()} == {zipfile.ZIP_DEFLATED}
     first, final = rows[0]["loss"], np.mean([r["loss"] for r in rows[-3:]])
     assert final < 0.8 * first, (first, final)
     assert "val_leading_time_s" in last and last["val_leading_time_s"] >= 0
