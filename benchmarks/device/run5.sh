@@ -6,8 +6,11 @@
 # SEED may be a list, 3,4,5: one process trains those seeds stepped together (the trainer's --seeds, vmapped),
 # in a folder named s3-4-5 with one subfolder seed<S> per seed.
 # Needs the real data in the ignored .gpu/data/origin: carry [".gpu"]. A run whose folder the previous call sent
-# back (unpacked into .gpu/runs5/) is resumed. Comes back as runs5_<k>.tar, two runs each: config, metrics, log,
-# last.npz whole (to resume), best.npz compacted to float16 (the shipped format) as best.f16.npz.
+# back (unpacked into .gpu/runs5/) is resumed. Comes back as runs5_<k>.tar, four runs each: config, metrics, log,
+# last.npz whole (to resume), best.npz compacted to float16 (the shipped format) as best.f16.npz. A run is ~3.7 MB
+# of it, so a tar stays under the 16 MiB a returned file may have, and 16 runs (four tars and the nvidia-smi
+# line) under the 8 files and 64 MiB a call returns. To resume, what .gpu carries (data 11 MB, 3.2 MB a last.npz)
+# and the repository must stay under 64 MiB: about 10 runs a call.
 source benchmarks/device/setup.sh
 export PYTHONUNBUFFERED=1
 RUNS=${RUNS:-"Bamboo:0 Bamboo:1 Gourd:0 Gourd:1 Bottle:0 Green:3"}
@@ -33,7 +36,7 @@ date -u
 for b in $(find $R -name best.npz); do  # the shipped format, a sixth of the size
   python3 -c "from jaxnae import checkpoint; checkpoint.compact('$b', '${b%.npz}.f16.npz')" && rm $b
 done
-# what comes back: two runs a tar (a run of several seeds counts as one per seed, its log with its first);
+# what comes back: four runs a tar (a run of several seeds counts as one per seed, its log with its first);
 # a unit's paths are joined by '+'
 units=""
 for name in $names; do
@@ -47,7 +50,7 @@ done
 k=0; group=""; n=0
 for unit in $units; do
   group="$group ${unit//+/ }"; n=$((n + 1))
-  if [ $n = 2 ]; then k=$((k + 1)); tar -C $R -cf $OUT/runs5_$k.tar $group; group=""; n=0; fi
+  if [ $n = 4 ]; then k=$((k + 1)); tar -C $R -cf $OUT/runs5_$k.tar $group; group=""; n=0; fi
 done
 [ -n "$group" ] && tar -C $R -cf $OUT/runs5_$((k + 1)).tar $group
 ls -la $OUT
