@@ -6,8 +6,9 @@
 epoch e is ``fold_in(seed key, e)``, so a run resumed from its last checkpoint ends with the same parameters
 as one that was never interrupted.
 
-Written to ``--out``: ``metrics.jsonl`` (one line per epoch; epoch 0 is the starting point of a fine-tune),
-``last.npz`` (everything needed to resume), ``best.npz`` (parameters with the best validation Leading Time
+Written to ``--out``: ``metrics.jsonl`` (one line per epoch: the losses, ``epoch_time_s`` of the epoch program,
+``wall_s`` of the process's clock after the epoch's validation and writes; epoch 0 is the starting point of a
+fine-tune), ``last.npz`` (everything needed to resume), ``best.npz`` (parameters with the best validation Leading Time
 from epoch ``--best-from-epoch`` on: the moving average of the parameters with ``--ema-epochs``) and
 ``config.json``. ``--seeds 3,4,5`` trains one such run per seed, all in one vmapped program (``make_train(...,
 stacked=True)``), into ``OUT/seed3``, ``OUT/seed4``, ...
