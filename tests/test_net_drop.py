@@ -15,8 +15,10 @@ def test_a_softer_net_sags_more_and_a_throw_away_from_the_basket_is_not_kept(tmp
     got = json.loads(out.read_text())
     stiff, soft = got["rows"]
     assert (stiff["net_stiffness"], soft["net_stiffness"], stiff["net_damping"]) == (3000.0, 200.0, 100.0)
-    # both catch a 6 m/s banana arriving near the axis, which sinks centimetres into the net on impact
-    assert stiff["kept"] == soft["kept"] == 2
+    # the soft net keeps a 6 m/s banana arriving near the axis, which sinks centimetres into the net on impact;
+    # the stiff one throws a few back (2026-12-23, seeds 0, 5, ..., 995, two drops each: 15 of 400 not kept
+    # at 3000 s^-2, 0 of 400 at 200), so of its two at least one stays (both thrown back: ~0.1% of seeds)
+    assert soft["kept"] == 2 and stiff["kept"] >= 1
     assert 0.01 < stiff["impact_penetration_m"]["median"] < 0.08
     # at rest the softer net holds the object deeper (the same drops: the seed names them)
     assert soft["rest_penetration_m"]["median"] > stiff["rest_penetration_m"]["median"] > 0.0
