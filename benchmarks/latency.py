@@ -2,7 +2,8 @@
 
 Rows (``OUT.json["rows"]``) per model of ``--models`` (evaluation methods: ``nae``, ``nae_df`` by default;
 ``nae_orientation`` streams frames with a rotation), each ``{"impl", "model", "device", "batch",
-"horizon_steps", "p50_ms", "p90_ms", "p99_ms"}`` plus ``"part"`` and ``"calls"``:
+"horizon_steps", "p50_ms", "p90_ms", "p99_ms"}`` plus ``"part"`` and ``"calls"`` (jaxnae rows also ``"unroll"``, the
+look-ahead's steps per scan iteration, one set of rows per value of ``--unroll``):
 
 - ``jaxnae``, part ``step``: one :func:`jaxnae.online.step` (fuse a frame, 120-step look-ahead, interception;
   for NAE-DF also the look-ahead's covariance), ``vmap``-ed over ``batch`` objects (batch 1 unbatched, as a
@@ -107,11 +108,11 @@ def _count(times) -> int:
 
 
 def jax_rows(model: str, batch: int, device: str, warmup: int, calls: int, budget_s: float,
-             rollout: bool = True) -> list:
+             rollout: bool = True, unroll: int = 1) -> list:
     params, mconfig, _ = train.load_params(os.path.join(CHECKPOINTS, model, "Banana.npz"))
     dev = jax.devices(device)[0]
     params = jax.device_put(params, dev)
-    cfg = online.OnlineConfig(model=mconfig, horizon=HORIZON)
+    cfg = online.OnlineConfig(model=mconfig, horizon=HORIZON, unroll=unroll)
     t, p = throw()
     n = len(t)
     r = tumbling(n) if mconfig.orientation_input else [None] * n
@@ -139,7 +140,7 @@ def jax_rows(model: str, batch: int, device: str, warmup: int, calls: int, budge
         roll_times = (time_calls(lambda i: jax.block_until_ready(roll(params, held)), warmup, calls, budget_s)
                       if rollout else None)
     base = {"impl": "jaxnae", "model": model, "device": "gpu" if device == "gpu" else "cpu", "batch": batch,
-            "horizon_steps": HORIZON}
+            "horizon_steps": HORIZON, "unroll": unroll}
     rows = [dict(base, **percentiles(step_times), part="step", calls=_count(step_times))]
     if rollout:
         rows.append(dict(base, **percentiles(roll_times), part="rollout", calls=_count(roll_times)))
@@ -325,10 +326,10 @@ def markdown(result: dict) -> str:
     m = result["meta"]
     lines = [(f"Latency of one online step (horizon {HORIZON} steps = 1 s), {m['date']}, {m['machine']}; "
               f"`{m['command']}`"), "",
-             "| impl | model | part | device | batch | p50 (ms) | p90 (ms) | p99 (ms) | calls |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| impl | model | part | unroll | device | batch | p50 (ms) | p90 (ms) | p99 (ms) | calls |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
-        lines.append(f"| {r['impl']} | {r['model']} | {r['part']} | {r['device']} | {r['batch']} | "
+        lines.append(f"| {r['impl']} | {r['model']} | {r['part']} | {r.get('unroll', '-')} | {r['device']} | {r['batch']} | "
                      f"{r['p50_ms']:.3f} | {r['p90_ms']:.3f} | {r['p99_ms']:.3f} | {r['calls'] or '-'} |")
     lines += ["", f"Floor: bandwidth {m['machine_measured']['bandwidth_GBps']:.1f} GB/s, peak "
               f"{m['machine_measured']['peak_GFLOPs']:.1f} GFLOP/s"
@@ -355,6 +356,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=1, help="repeat each timing; report the median of each percentile")
     ap.add_argument("--models", nargs="+", default=["nae", "nae_df"], choices=tuple(evaluate.LEARNED),
                     help="learned methods to time (their checkpoints/<method>/Banana.npz)")
+    ap.add_argument("--unroll", default="1",
+                    help="comma list of look-ahead steps per scan iteration (online.OnlineConfig.unroll): one set of "
+                         "jaxnae rows per value, side by side in the run (default 1)")
     ap.add_argument("--no-torch", action="store_true")
     ap.add_argument("--torch-threads", type=int, default=1,
                     help="CPU threads for torch (default 1: on the shared 2-core machine 2 threads ran 15x slower)")
@@ -363,6 +367,9 @@ def main(argv=None) -> int:
     REPEATS = args.repeat
     device = args.device if args.device != "auto" else ("gpu" if jax.default_backend() == "gpu" else "cpu")
     batches = [int(b) for b in (args.batches or ("1,64" if args.quick else "1,64,4096")).split(",")]
+    unrolls = [int(u) for u in args.unroll.split(",")]
+    if any(u < 1 for u in unrolls):
+        ap.error(f"--unroll {args.unroll}: every value must be at least 1")
     calls = args.calls or (200 if args.quick else 2000)
     budget = args.budget or (3.0 if args.quick else 30.0)
     warmup = args.warmup if args.warmup is not None else (10 if args.quick else 50)
@@ -384,9 +391,11 @@ def main(argv=None) -> int:
 
     for batch in batches:
         for model in args.models:
-            rows += jax_rows(model, batch, device, warmup, calls, budget, rollout=not args.quick or batch == 1)
+            for unroll in unrolls:
+                rows += jax_rows(model, batch, device, warmup, calls, budget, rollout=not args.quick or batch == 1,
+                                 unroll=unroll)
             rows += floor_rows(model, batch, device, meta["machine_measured"])
-            print(json.dumps(rows[-4:]), flush=True)
+            print(json.dumps(rows[-2 * len(unrolls) - 2:]), flush=True)
             save(False)
         if not args.no_torch and (batch == 1 or not args.quick):
             rows += torch_rows(batch, device, args.history, min(warmup, 5), calls, budget, meta, args.torch_threads)

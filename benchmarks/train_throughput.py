@@ -1,13 +1,15 @@
 """Training speed: throws per second through a training step, and time to reach a validation Leading Time.
 
     python -m benchmarks.train_throughput --data DIR --object Banana --json OUT.json [--torch] [--stacked 1 4 8]
+        [--unroll 1 8]
         [--time-to-lt 0.25 [--max-epochs 200] [--fine-tune-epochs 40]]
 
 Rows of OUT.json (``{"machine": …, "date": …, "rows": [...]}``):
 - ``{"impl": "jaxnae", "model": "nae"|"nae_df", "device", "batch", "seeds", "throws_per_s", "epoch_s",
   "compile_s"}``: median over ``--epochs`` timed epochs after one warm-up epoch (which includes compilation);
   ``seeds`` runs stacked in one program (``--stacked``, the trainer's ``--seeds``), ``throws_per_s`` counting
-  every seed's throws;
+  every seed's throws; ``unroll``, the trainer's ``--unroll`` (frames per scan iteration), one row per value of
+  ``--unroll`` (and per count of ``--stacked``), side by side in the run;
 - ``{"impl": "torch", …}`` with ``--torch`` where PyTorch is installed: the same architecture (FC+tanh encoder,
   2 × 128 LSTM, FC decoder), the same teacher-forced pass plus ``splits`` free-running rollouts to the end of
   each throw, MSE, Adam, run eagerly the way a PyTorch training loop runs;
@@ -63,8 +65,8 @@ def jax_rows(config: train.Config, epochs: int, seeds: int = 1) -> list:
     per_epoch = statistics.median(times)
     used = train.steps_per_epoch(config, n) * min(config.batch_size, n)
     return [{"impl": "jaxnae", "model": config.model, "device": jax.devices()[0].platform, "batch": config.batch_size,
-             "seeds": seeds, "throws_per_s": seeds * used / per_epoch, "epoch_s": per_epoch, "compile_s": compile_s,
-             "n_train": n}]
+             "seeds": seeds, "unroll": config.unroll, "throws_per_s": seeds * used / per_epoch, "epoch_s": per_epoch,
+             "compile_s": compile_s, "n_train": n}]
 
 
 def torch_rows(config: train.Config, epochs: int) -> list:
@@ -175,12 +177,13 @@ def time_to_lt(config: train.Config, target: float, fine_tune_epochs: int = 0) -
 def markdown(result: dict) -> str:
     m = result["machine"]
     lines = [f"Machine: {m['device']} ({m['platform']}, {m['cpus']} CPUs, jax {m['jax']}), {result['date']}.", "",
-             "| impl | model | device | batch | seeds stacked | throws/s | epoch (s) | first epoch incl. compile (s) |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| impl | model | device | batch | seeds stacked | unroll | throws/s | epoch (s) | first epoch incl. compile (s) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         if r.get("kind") == "time_to_lt":
             continue
         lines.append(f"| {r['impl']} | {r['model']} | {r['device']} | {r['batch']} | {r.get('seeds', 1)} | "
+                     f"{r.get('unroll', '-')} | "
                      f"{r['throws_per_s']:.1f} | "
                      f"{r['epoch_s']:.2f} | {r['compile_s']:.1f} |")
     for r in result["rows"]:
@@ -206,6 +209,8 @@ def main(argv=None) -> int:
     p.add_argument("--torch", action="store_true", help="also time the PyTorch version (needs torch)")
     p.add_argument("--stacked", type=int, nargs="+", default=[1],
                    help="time each model with this many seeds stacked in one program (the trainer's --seeds)")
+    p.add_argument("--unroll", type=int, nargs="+", default=[1],
+                   help="the trainer's --unroll (frames per scan iteration): one row per value")
     p.add_argument("--time-to-lt", type=float, default=0.0, help="also train NAE until this validation LT (s)")
     p.add_argument("--max-epochs", type=int, default=200, help="epoch budget (schedule length) for --time-to-lt")
     p.add_argument("--fine-tune-epochs", type=int, default=0,
@@ -213,13 +218,16 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if min(args.stacked) < 1:
         p.error(f"--stacked {args.stacked}: every count must be at least 1")
+    if min(args.unroll) < 1:
+        p.error(f"--unroll {args.unroll}: every value must be at least 1")
     base = train.Config(data=args.data, object=args.object, batch_size=args.batch_size)
     rows = []
     for model in args.models:
         for seeds in args.stacked:
-            rows += jax_rows(base._replace(model=model, w_filter=0.05 if model == "nae_df" else 0.0), args.epochs,
-                             seeds)
-            print(rows[-1], flush=True)
+            for unroll in args.unroll:
+                rows += jax_rows(base._replace(model=model, w_filter=0.05 if model == "nae_df" else 0.0,
+                                               unroll=unroll), args.epochs, seeds)
+                print(rows[-1], flush=True)
     if args.torch:
         try:
             rows += torch_rows(base._replace(model="nae"), args.epochs)

@@ -53,6 +53,7 @@ class LossConfig(NamedTuple):
     l4: str = "nll"  # "nll" (exact Gaussian NLL) or "paper" (Mahalanobis + gamma det)
     gamma: float = 1.0
     recon_first_frame: int = 0  # L3 counts frames from this one on
+    unroll: int = 1  # frames per iteration of every scan over a throw (speed only: the same losses)
 
 
 def _scaled_sq(config: LossConfig, err, ahead=None):
@@ -82,7 +83,8 @@ def nae_terms(params: nae.NAEParams, config: LossConfig, throw: Throw, key,
     model: where the physics steps start (``measured_start``, ``start_window``), as the predictor will run.
     """
     n = throw.mask.shape[0]
-    forced = predictors.forced_rollout(params, model, throw.inputs, throw.position, throw.dts, throw.rotation)
+    forced = predictors.forced_rollout(params, model, throw.inputs, throw.position, throw.dts, throw.rotation,
+                                       config.unroll)
     next_valid = jnp.concatenate([throw.mask[1:], jnp.zeros(1, throw.mask.dtype)])
     # a causal state from fewer than 3 frames has no velocity or acceleration yet: nothing to learn from
     next_valid = next_valid * (jnp.arange(n) >= FIRST_FIT).astype(next_valid.dtype)
@@ -94,7 +96,7 @@ def nae_terms(params: nae.NAEParams, config: LossConfig, throw: Throw, key,
                       recon_valid)
 
     def free(k):
-        run = nae.rollout_from(params, forced, k, throw.dts)
+        run = nae.rollout_from(params, forced, k, throw.dts, unroll=config.unroll)
         frames = k + 1 + jnp.arange(n - 1)
         target = jnp.take(throw.targets, jnp.clip(frames, 0, n - 1), axis=0)
         valid = (frames < throw.length).astype(throw.mask.dtype)
@@ -119,11 +121,12 @@ def nae_df_terms(params: nae_df.NAEDFParams, loss_config: LossConfig, filter_con
     if loss_config.w_filter == 0.0:
         return terms
     n = throw.mask.shape[0]
-    filtered = nae_df.filter_observed(params, filter_config, throw.inputs, throw.position, throw.dts, forced)
+    filtered = nae_df.filter_observed(params, filter_config, throw.inputs, throw.position, throw.dts, forced,
+                                      loss_config.unroll)
     per_frame_filtered = jax.vmap(lambda x, b: _belief_loss(loss_config, x, b))(throw.targets, filtered)
 
     def one(k):
-        predicted = nae_df.predict_from(params, filter_config, filtered, forced, k, throw.dts)
+        predicted = nae_df.predict_from(params, filter_config, filtered, forced, k, throw.dts, unroll=loss_config.unroll)
         frames = k + 1 + jnp.arange(n - 1)
         target = jnp.take(throw.targets, jnp.clip(frames, 0, n - 1), axis=0)
         per_frame = jax.vmap(lambda x, b: _belief_loss(loss_config, x, b))(target, predicted)

@@ -114,7 +114,8 @@ def _step(params: NAEParams, carry: lstm.LSTMCarry, embedding, state, dt):
     return carry, hidden, next_state
 
 
-def teacher_forced(params: NAEParams, states, dts, positions=None, start_window: int = 0, features=None) -> Rollout:
+def teacher_forced(params: NAEParams, states, dts, positions=None, start_window: int = 0, features=None,
+                   unroll: int = 1) -> Rollout:
     """One-step predictions from given states.
 
     states: [T, 9] causal states of frames 0..T-1. dts: [T], dts[i] = t_{i+1} - t_i. features: [T, F] beside
@@ -127,13 +128,15 @@ def teacher_forced(params: NAEParams, states, dts, positions=None, start_window:
       (:func:`jaxnae.states.known_acceleration_states`) of the last W measured positions, the acceleration of
       each frame being NAE's own one-step estimate for it (made from the frames before it), so the start
       stays causal.
+
+    ``unroll``: frames per iteration of the ``lax.scan`` (as for :func:`free_run`).
     """
     def body(carry, frame):
         state, feature = frame
         carry, hidden = lstm.step(params.lstm, carry, encode(params, state, feature))
         return carry, (hidden, carry)
 
-    _, (hidden, carries) = jax.lax.scan(body, lstm.zero_carry(params.lstm), (states, features))
+    _, (hidden, carries) = jax.lax.scan(body, lstm.zero_carry(params.lstm), (states, features), unroll=unroll)
     acceleration = jax.vmap(lambda h: decode(params, h)[6:9])(hidden)
     if start_window > 0:
         if positions is None:
@@ -155,19 +158,20 @@ def estimated_accelerations(states, acceleration):
     return jnp.concatenate([states[:1, 6:9], acceleration[:-1]])
 
 
-def free_run(params: NAEParams, carry: lstm.LSTMCarry, hidden, state, dts) -> Rollout:
+def free_run(params: NAEParams, carry: lstm.LSTMCarry, hidden, state, dts, unroll: int = 1) -> Rollout:
     """Continue without given states: each step feeds the previous output embedding.
 
     carry, hidden: the LSTM state and output after the last step. state: [9] the last predicted state
     (the next frame's, SI). dts: [H] time steps to take. Row j predicts the state ``j + 1`` steps after
-    ``state``.
+    ``state``. ``unroll``: steps per iteration of the ``lax.scan``: the same result, fewer loop iterations
+    (what that saves on a GPU: ``benchmarks.latency --unroll``, ``benchmarks.train_throughput --unroll``).
     """
     def body(c, dt):
         carry, hidden, state = c
         carry, hidden, next_state = _step(params, carry, hidden, state, dt)
         return (carry, hidden, next_state), Rollout(next_state, hidden)
 
-    _, out = jax.lax.scan(body, (carry, hidden, state), dts)
+    _, out = jax.lax.scan(body, (carry, hidden, state), dts, unroll=unroll)
     return out
 
 
@@ -176,17 +180,18 @@ def take(rollout: Rollout, k) -> Rollout:
     return jax.tree.map(lambda x: x[k], rollout)
 
 
-def rollout_from(params: NAEParams, forced: Rollout, k, dts, steps: int | None = None) -> Rollout:
+def rollout_from(params: NAEParams, forced: Rollout, k, dts, steps: int | None = None, unroll: int = 1) -> Rollout:
     """Predictions after observing frames 0..k: row j predicts frame k + 1 + j, for ``steps`` rows.
 
     forced: the teacher-forced rollout of the throw. dts: [N] as for ``teacher_forced`` (dts[i] is the step
-    from frame i to i + 1), clamped to its last entry past its end; ``steps`` defaults to N - 1.
+    from frame i to i + 1), clamped to its last entry past its end; ``steps`` defaults to N - 1; ``unroll`` as
+    for :func:`free_run`.
     """
     n = dts.shape[0]
     steps = n - 1 if steps is None else steps
     later = jnp.take(dts, jnp.clip(k + 1 + jnp.arange(steps - 1), 0, n - 1))
     first = take(forced, k)
-    rest = free_run(params, first.carry, first.hidden, first.state, later)
+    rest = free_run(params, first.carry, first.hidden, first.state, later, unroll)
     return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first._replace(carry=None, start=None), rest)
 
 

@@ -127,12 +127,14 @@ def _lead(config: FilterConfig) -> int:
     return 1 if config.aligned_acceleration else 0
 
 
-def filter_observed(params: NAEDFParams, config: FilterConfig, states, positions, dts, forced: nae.Rollout):
+def filter_observed(params: NAEDFParams, config: FilterConfig, states, positions, dts, forced: nae.Rollout,
+                    unroll: int = 1):
     """Filtered beliefs for every frame, as if frames 0..T-1 were all observed.
 
     states: [T, 9] causal states; positions: [T, 3] measured (m); dts: [T] (dts[i] = t_{i+1} - t_i);
     forced: NAE's teacher-forced rollout. Returns a Gaussian with mean [T, 9], cov [T, 9, 9]; row i is the
-    belief after fusing frame i (its measured position and NAE's acceleration for it).
+    belief after fusing frame i (its measured position and NAE's acceleration for it). ``unroll``: frames per
+    scan iteration.
     """
     first = initial_belief(config, states[0])
     lead = _lead(config)
@@ -147,25 +149,26 @@ def filter_observed(params: NAEDFParams, config: FilterConfig, states, positions
     n = states.shape[0]
     rows = slice(lead, n - 1 + lead)
     inputs = (dts[:-1], forced.state[rows, 6:9], forced.hidden[rows], positions[1:])
-    _, rest = jax.lax.scan(body, first, inputs)
+    _, rest = jax.lax.scan(body, first, inputs, unroll=unroll)
     return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, rest)
 
 
 def predict_from(params: NAEDFParams, config: FilterConfig, filtered: kalman.Gaussian, forced: nae.Rollout, k, dts,
-                 steps: int | None = None) -> kalman.Gaussian:
+                 steps: int | None = None, unroll: int = 1) -> kalman.Gaussian:
     """Beliefs for frames k+1, k+2, … after observing frames 0..k (NAE free running, acceleration fused only).
 
     filtered: :func:`filter_observed`'s beliefs (row k is used; with ``config.nae_start`` its covariance and
     acceleration, the position and velocity being ``forced.start[k]``'s). dts: [N] (dts[i] the step from frame i to
     i + 1, clamped past its end); ``steps`` rows, default N - 1. Returns mean [steps, 9], cov [steps, 9, 9];
     row j is frame k + 1 + j. The covariance is scaled by ``config.cov_scale`` on the way out, after the filter,
-    so the mean is the same for every scale.
+    so the mean is the same for every scale. ``unroll``: steps per iteration of both scans (NAE's and the
+    filter's), as for :func:`jaxnae.nae.free_run`.
     """
     n = dts.shape[0]
     steps = n - 1 if steps is None else steps
     lead = _lead(config)
     step_dts = jnp.take(dts, jnp.clip(k + jnp.arange(steps), 0, n - 1))  # dt into frame k+1+j
-    run = nae.rollout_from(params.nae, forced, k, dts, steps + lead)  # row j: NAE's step from frame k + j
+    run = nae.rollout_from(params.nae, forced, k, dts, steps + lead, unroll)  # row j: NAE's step from frame k + j
 
     def body(belief, inputs):
         dt, acc, hidden = inputs
@@ -175,5 +178,5 @@ def predict_from(params: NAEDFParams, config: FilterConfig, filtered: kalman.Gau
     start = jax.tree.map(lambda x: x[k], filtered)
     if config.nae_start:
         start = start._replace(mean=start.mean.at[:6].set(forced.start[k, :6]))
-    _, beliefs = jax.lax.scan(body, start, (step_dts, run.state[lead:, 6:9], run.hidden[lead:]))
+    _, beliefs = jax.lax.scan(body, start, (step_dts, run.state[lead:, 6:9], run.hidden[lead:]), unroll=unroll)
     return beliefs._replace(cov=beliefs.cov * config.cov_scale)

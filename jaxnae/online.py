@@ -90,6 +90,7 @@ class OnlineConfig:
 
     model: predictors.ModelConfig = predictors.ModelConfig()  # noqa: RUF009 (immutable) the checkpoint's model
     horizon: int = 120  # steps of the look-ahead
+    unroll: int = 1  # look-ahead steps per scan iteration: the same predictions, less loop overhead on a GPU
     dt: float = FRAME_DT  # s, nominal frame period and the look-ahead's step
     min_dt: float = 0.25 * FRAME_DT  # s, a shorter step after the last accepted frame is a duplicate
     max_gap: float = 0.25  # s, a longer gap (or a stamp this far back) starts a new throw
@@ -143,6 +144,9 @@ def init(params, config: OnlineConfig | predictors.ModelConfig = OnlineConfig(),
     """
     if isinstance(config, predictors.ModelConfig):
         config = OnlineConfig(model=config)
+    if not (isinstance(config.unroll, int) and config.unroll >= 1):
+        raise ValueError(f"OnlineConfig.unroll = {config.unroll!r}: must be an int >= 1 (look-ahead steps per scan "
+                         "iteration)")
     is_df = isinstance(params, nae_df.NAEDFParams)
     if is_df != (config.model.model == "nae_df"):
         raise ValueError(f"params are {type(params).__name__} but the config's model is {config.model.model!r}")
@@ -229,11 +233,11 @@ def predict(params, state: OnlineState, flags=None) -> Output:
     dts = jnp.full((1,), cfg.dt, dtype)
     forced = jax.tree.map(lambda x: x[None], state.forced)
     if state.belief is None:
-        mean, cov = nae.rollout_from(params, forced, 0, dts, h).state, None
+        mean, cov = nae.rollout_from(params, forced, 0, dts, h, cfg.unroll).state, None
         now, now_cov = state.causal, None
     else:
         belief = jax.tree.map(lambda x: x[None], state.belief)
-        mean, cov = nae_df.predict_from(params, cfg.model.filter, belief, forced, 0, dts, h)
+        mean, cov = nae_df.predict_from(params, cfg.model.filter, belief, forced, 0, dts, h, cfg.unroll)
         now, now_cov = state.belief
     t_now = state.t[-1]
     times = t_now + cfg.dt * jnp.arange(1, h + 1, dtype=dtype)

@@ -50,13 +50,16 @@ def orientation_features(rotation):
     return jnp.reshape(rotation, jnp.shape(rotation)[:-2] + (ORIENTATION_FEATURES,))
 
 
-def forced_rollout(params: nae.NAEParams, config: ModelConfig, inputs, position, dts, rotation=None) -> nae.Rollout:
+def forced_rollout(params: nae.NAEParams, config: ModelConfig, inputs, position, dts, rotation=None,
+                   unroll: int = 1) -> nae.Rollout:
     """NAE teacher forced on a throw's causal states, its physics starting as ``config`` says
     (``measured_start``, ``start_window``; see :func:`jaxnae.nae.teacher_forced`); ``rotation`` [T, 3, 3], the
-    measured orientation, is read where ``config.orientation_input`` says so (and needed then)."""
+    measured orientation, is read where ``config.orientation_input`` says so (and needed then); ``unroll``: frames
+    per scan iteration."""
     check_model_config(config)
     given = position if (config.measured_start or config.start_window > 0) else None
-    return nae.teacher_forced(params, inputs, dts, given, config.start_window, encoder_features(config, rotation))
+    return nae.teacher_forced(params, inputs, dts, given, config.start_window, encoder_features(config, rotation),
+                              unroll)
 
 
 def encoder_features(config: ModelConfig, rotation):

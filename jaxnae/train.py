@@ -56,6 +56,7 @@ class Config(NamedTuple):
     weight_decay: float = 1e-4
     clip_norm: float = 1.0
     ema_epochs: float = 0.0
+    unroll: int = 1
     width: int = 128
     layers: int = 2
     splits: int = 4
@@ -113,6 +114,8 @@ FIELD_HELP = {
     "end_lr_ratio": "the cosine schedule ends at lr times this",
     "warmup_epochs": "epochs of linear warm-up from 0 to lr",
     "weight_decay": "AdamW's decoupled weight decay",
+    "unroll": "frames per iteration of every scan over a throw in the losses: speed only, the same training up to "
+              "float rounding (benchmarks.train_throughput --unroll measures it); a resume may change it",
     "clip_norm": "gradients clipped to this global norm",
     "ema_epochs": "> 0: validate and keep as best the parameters' moving average over about this many epochs",
     "width": "width of the encoder's embedding and of each LSTM layer (the paper's 128)",
@@ -186,7 +189,7 @@ def check_config(config: Config) -> None:
     """Raise ValueError naming the first setting that cannot train (before anything is loaded or written)."""
     predictors.check_model_config(model_config(config))
     at_least = {"batch_size": 1, "width": 1, "layers": 1, "splits": 1, "eval_every": 1, "warmup_epochs": 0,
-                "sim_throws": 1, "norm_first_frame": 0, "best_from_epoch": 0}
+                "sim_throws": 1, "norm_first_frame": 0, "best_from_epoch": 0, "unroll": 1}
     positive = ("lr", "filter_lr_scale", "feature_lr_scale", "clip_norm", "scale_position", "scale_velocity",
                 "scale_acceleration", "position_std", "init_q_std_position", "init_q_std_velocity",
                 "init_q_std_acceleration", "init_r_std")
@@ -236,7 +239,7 @@ def loss_config(config: Config) -> losses.LossConfig:
                              w_filter=config.w_filter if config.model == "nae_df" else 0.0,
                              scale=(config.scale_position, config.scale_velocity, config.scale_acceleration),
                              splits=config.splits, horizon_s=config.horizon_s, l4=config.l4, gamma=config.gamma,
-                             recon_first_frame=config.norm_first_frame)
+                             recon_first_frame=config.norm_first_frame, unroll=config.unroll)
 
 
 def augment_config(config: Config) -> augment.AugmentConfig:
@@ -483,12 +486,13 @@ def _model_config_dict(mconf: predictors.ModelConfig) -> dict:
     return d
 
 
-# Config fields a resumed run may change: where things are, how often it validates, how far it goes.
-RESUMABLE_CHANGES = ("data", "out", "epochs", "eval_every", "skip_bad")
+# Config fields a resumed run may change: where things are, how often it validates, how far it goes, how its
+# scans are unrolled.
+RESUMABLE_CHANGES = ("data", "out", "epochs", "eval_every", "skip_bad", "unroll")
 # What a run whose config.json predates a field ran with.
 LEGACY_VALUES = {"filter_lr_scale": 1.0, "ema_epochs": 0.0, "aligned_acceleration": False, "nae_start": False,
                  "orientation_input": False, "feature_lr_scale": 1.0, "norm_first_frame": 0,
-                 "nae_lr_scale": 1.0, "best_from_epoch": 0}
+                 "nae_lr_scale": 1.0, "best_from_epoch": 0, "unroll": 1}
 
 
 def resume_differences(saved: dict, config: Config) -> list:

@@ -81,12 +81,13 @@ def test_latency_keeps_the_rows_measured_before_a_stop(tmp_path, monkeypatch):
 
     calls = []
 
-    def fake_rows(model, batch, device, warmup, n_calls, budget, rollout=True):
+    def fake_rows(model, batch, device, warmup, n_calls, budget, rollout=True, unroll=1):
         calls.append(model)
         if len(calls) == 2 and stop:
             raise KeyboardInterrupt("time box")
         return [{"impl": "jaxnae", "model": model, "part": "step", "device": device, "batch": batch,
-                 "horizon_steps": latency.HORIZON, "p50_ms": 1.0, "p90_ms": 2.0, "p99_ms": 3.0, "calls": n_calls}]
+                 "horizon_steps": latency.HORIZON, "p50_ms": 1.0, "p90_ms": 2.0, "p99_ms": 3.0, "calls": n_calls,
+                 "unroll": unroll}]
 
     monkeypatch.setattr(latency, "measure_machine", lambda device: {"bandwidth_GBps": 1.0, "peak_GFLOPs": 1.0,
                                                                     "how": "stub"})
@@ -99,7 +100,7 @@ def test_latency_keeps_the_rows_measured_before_a_stop(tmp_path, monkeypatch):
         latency.main(args)
     kept = json.loads(out.read_text())
     assert kept["complete"] is False and [r["model"] for r in kept["rows"]] == ["nae"]
-    assert "| jaxnae | nae | step |" in (tmp_path / "latency.md").read_text()
+    assert "| jaxnae | nae | step | 1 |" in (tmp_path / "latency.md").read_text()
     stop, calls[:] = False, []
     latency.main(args)
     done = json.loads(out.read_text())
@@ -108,6 +109,11 @@ def test_latency_keeps_the_rows_measured_before_a_stop(tmp_path, monkeypatch):
     assert [r["model"] for r in json.loads(out.read_text())["rows"]] == ["nae_orientation", "nae"]
     with pytest.raises(SystemExit):
         latency.main(args + ["--models", "newton"])  # not a learned method
+    latency.main(args + ["--models", "nae", "--unroll", "1,8"])  # one set of rows per unroll, side by side
+    assert [(r["model"], r["unroll"]) for r in json.loads(out.read_text())["rows"]] == [("nae", 1), ("nae", 8)]
+    assert "| jaxnae | nae | step | 8 |" in (tmp_path / "latency.md").read_text()
+    with pytest.raises(SystemExit):
+        latency.main(args + ["--unroll", "0"])
 
 
 def test_start_state_rows_on_smooth_flights(synthetic_root, tmp_path):

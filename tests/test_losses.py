@@ -92,3 +92,43 @@ def test_free_running_is_the_papers_equation_with_the_lead_widened_scale(horizon
     if horizon_s:
         in_frames = _free_running_reference(params, forced, throw, ks, lambda k, f: (f - k) * dts.mean(), horizon_s)
         assert not np.isclose(float(terms["L2"]), in_frames, rtol=1e-3)
+
+
+def test_unrolled_scans_give_the_same_losses_and_gradients_float64():
+    """``LossConfig.unroll`` (a training speed setting) reaches every scan over the throw (NAE teacher forced
+    and free running, the filter over observed and predicted frames) and changes no loss or gradient: unroll 5
+    over 24 frames (full iterations and a remainder) against 1, NAE-DF with L1-L4."""
+    from jaxnae import nae_df
+
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(5)
+        norm = nae.Normalizer(jnp.asarray(rng.normal(size=9)), jnp.asarray(rng.uniform(0.5, 3, 9)))
+        model = predictors.ModelConfig(model="nae_df", width=8, layers=2, start_window=4)
+        params = jax.tree.map(jnp.asarray, predictors.init_params(model, jax.random.PRNGKey(3), norm))
+        throw = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64) if x.dtype == jnp.float32 else x, _throw(rng))
+        out = {}
+        for unroll in (1, 5):
+            config = losses.LossConfig(w_filter=1.0, horizon_s=0.3, unroll=unroll)
+
+            def loss(p, config=config):
+                terms = losses.nae_df_terms(p, config, model.filter, throw, jax.random.PRNGKey(1), model)
+                return losses.total(config, terms), terms
+
+            jaxpr = jax.make_jaxpr(loss)(params).jaxpr
+            unrolls = [e.params["unroll"] for e in _eqns(jaxpr) if e.primitive.name == "scan"]
+            assert len(unrolls) >= 4 and set(unrolls) == {unroll}
+            out[unroll] = jax.jit(loss)(params)[1]
+        assert set(out[1]) == {"L1", "L2", "L3", "L4"}
+        for k in out[1]:
+            np.testing.assert_allclose(out[5][k], out[1][k], rtol=1e-12)
+
+
+def _eqns(jaxpr):
+    """Every equation of ``jaxpr`` and of the jaxprs nested in it (vmapped and scanned bodies)."""
+    for eqn in jaxpr.eqns:
+        yield eqn
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (tuple, list)) else (value,):
+                sub = getattr(sub, "jaxpr", sub)  # a ClosedJaxpr holds its Jaxpr
+                if hasattr(sub, "eqns"):
+                    yield from _eqns(sub)

@@ -303,7 +303,7 @@ def test_every_config_field_is_a_flag_with_its_own_help():
                                  {"train_fraction": 0.0}, {"val_fraction": 1.0}, {"position_std": 0.0},
                                  {"w_filter": -1.0}, {"start_window": 99}, {"nae_lr_scale": -1.0},
                                  {"nae_lr_scale": 0.0, "model": "nae"}, {"best_from_epoch": -1},
-                                 {"best_from_epoch": 301}])
+                                 {"best_from_epoch": 301}, {"unroll": 0}])
 def test_a_setting_that_cannot_train_is_refused_by_name_before_anything_is_written(synthetic_root, tmp_path, bad):
     out = tmp_path / "run"
     config = train.Config(data=synthetic_root, out=str(out), **bad)
