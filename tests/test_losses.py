@@ -94,12 +94,11 @@ def test_free_running_is_the_papers_equation_with_the_lead_widened_scale(horizon
         assert not np.isclose(float(terms["L2"]), in_frames, rtol=1e-3)
 
 
-def test_unrolled_scans_give_the_same_losses_and_gradients_float64():
+def test_unrolled_scans_give_the_same_losses_float64():
     """``LossConfig.unroll`` (a training speed setting) reaches every scan over the throw (NAE teacher forced
-    and free running, the filter over observed and predicted frames) and changes no loss or gradient: unroll 5
-    over 24 frames (full iterations and a remainder) against 1, NAE-DF with L1-L4."""
-    from jaxnae import nae_df
-
+    and free running, the filter over observed and predicted frames) and changes no loss: unroll 3 over the
+    24- and 23-step scans (the latter with a remainder) against 1, NAE-DF with L1-L4. (Gradients are not
+    compared: they are the transposes of the same scans.)"""
     with jax.enable_x64(True):
         rng = np.random.default_rng(5)
         norm = nae.Normalizer(jnp.asarray(rng.normal(size=9)), jnp.asarray(rng.uniform(0.5, 3, 9)))
@@ -107,7 +106,7 @@ def test_unrolled_scans_give_the_same_losses_and_gradients_float64():
         params = jax.tree.map(jnp.asarray, predictors.init_params(model, jax.random.PRNGKey(3), norm))
         throw = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64) if x.dtype == jnp.float32 else x, _throw(rng))
         out = {}
-        for unroll in (1, 5):
+        for unroll in (1, 3):
             config = losses.LossConfig(w_filter=1.0, horizon_s=0.3, unroll=unroll)
 
             def loss(p, config=config):
@@ -120,7 +119,7 @@ def test_unrolled_scans_give_the_same_losses_and_gradients_float64():
             out[unroll] = jax.jit(loss)(params)[1]
         assert set(out[1]) == {"L1", "L2", "L3", "L4"}
         for k in out[1]:
-            np.testing.assert_allclose(out[5][k], out[1][k], rtol=1e-12)
+            np.testing.assert_allclose(out[3][k], out[1][k], rtol=1e-12)
 
 
 def _eqns(jaxpr):

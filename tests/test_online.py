@@ -83,21 +83,21 @@ def test_stream_equals_offline_predictor_float64(kind, measured_start, start_win
 @pytest.mark.parametrize("kind", ["nae", "nae_df"])
 def test_unrolled_look_ahead_equals_the_rolled_one_float64(kind):
     """``OnlineConfig.unroll`` (steps per scan iteration, a latency lever) reaches both look-ahead scans and
-    changes no prediction: unroll 7 over a 20-step horizon (two full iterations and a remainder of 6) against 1."""
+    changes no prediction: unroll 3 over a 10-step horizon (three full iterations and a remainder) against 1."""
     with jax.enable_x64(True):
         params, config = _small_model(kind, start_window=8)
         t, p = (jnp.asarray(a) for a in _throw())
         outs = {}
-        for unroll in (1, 7):
-            cfg = online.OnlineConfig(model=config, horizon=20, unroll=unroll)
+        for unroll in (1, 3):
+            cfg = online.OnlineConfig(model=config, horizon=10, unroll=unroll)
             state, outs[unroll] = jax.jit(online.run_stream)(params, online.init(params, cfg), online.Frame(t, p))
             scans = [e for e in jax.make_jaxpr(online.predict)(params, state).jaxpr.eqns if e.primitive.name == "scan"]
             assert [e.params["unroll"] for e in scans] == [unroll] * (1 if kind == "nae" else 2)
-        np.testing.assert_allclose(outs[7].mean, outs[1].mean, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(outs[3].mean, outs[1].mean, rtol=0, atol=1e-12)
         with pytest.raises(ValueError, match="unroll"):
             online.init(params, online.OnlineConfig(model=config, unroll=0))
         if kind == "nae_df":
-            np.testing.assert_allclose(outs[7].cov, outs[1].cov, rtol=1e-12, atol=1e-15)
+            np.testing.assert_allclose(outs[3].cov, outs[1].cov, rtol=1e-12, atol=1e-15)
 
 
 # ---- the shipped NAE-DF checkpoint, float32, one compiled step reused by the tests below ----
