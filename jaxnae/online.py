@@ -90,7 +90,7 @@ class OnlineConfig:
 
     model: predictors.ModelConfig = predictors.ModelConfig()  # noqa: RUF009 (immutable) the checkpoint's model
     horizon: int = 120  # steps of the look-ahead
-    unroll: int = 1  # look-ahead steps per scan iteration: the same predictions, less loop overhead on a GPU
+    unroll: int = 1  # look-ahead steps per scan iteration: the same predictions, fewer loop iterations
     dt: float = FRAME_DT  # s, nominal frame period and the look-ahead's step
     min_dt: float = 0.25 * FRAME_DT  # s, a shorter step after the last accepted frame is a duplicate
     max_gap: float = 0.25  # s, a longer gap (or a stamp this far back) starts a new throw
