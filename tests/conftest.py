@@ -89,3 +89,14 @@ def x64():
     """float64 for the tests of one module (module scope keeps it local and works with hypothesis)."""
     with jax.enable_x64(True):
         yield
+
+
+def jaxpr_eqns(jaxpr):
+    """Every equation of ``jaxpr`` and of the jaxprs nested in it (jitted, vmapped and scanned bodies)."""
+    for eqn in jaxpr.eqns:
+        yield eqn
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (tuple, list)) else (value,):
+                sub = getattr(sub, "jaxpr", sub)  # a ClosedJaxpr holds its Jaxpr
+                if hasattr(sub, "eqns"):
+                    yield from jaxpr_eqns(sub)

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import jaxpr_eqns
 
 from jaxnae import losses, nae, predictors
 
@@ -114,20 +115,9 @@ def test_unrolled_scans_give_the_same_losses_float64():
                 return losses.total(config, terms), terms
 
             jaxpr = jax.make_jaxpr(loss)(params).jaxpr
-            unrolls = [e.params["unroll"] for e in _eqns(jaxpr) if e.primitive.name == "scan"]
+            unrolls = [e.params["unroll"] for e in jaxpr_eqns(jaxpr) if e.primitive.name == "scan"]
             assert len(unrolls) >= 4 and set(unrolls) == {unroll}
             out[unroll] = jax.jit(loss)(params)[1]
         assert set(out[1]) == {"L1", "L2", "L3", "L4"}
         for k in out[1]:
             np.testing.assert_allclose(out[3][k], out[1][k], rtol=1e-12)
-
-
-def _eqns(jaxpr):
-    """Every equation of ``jaxpr`` and of the jaxprs nested in it (vmapped and scanned bodies)."""
-    for eqn in jaxpr.eqns:
-        yield eqn
-        for value in eqn.params.values():
-            for sub in value if isinstance(value, (tuple, list)) else (value,):
-                sub = getattr(sub, "jaxpr", sub)  # a ClosedJaxpr holds its Jaxpr
-                if hasattr(sub, "eqns"):
-                    yield from _eqns(sub)

@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import REAL_DATA, parabola
+from conftest import REAL_DATA, jaxpr_eqns, parabola
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -91,7 +91,8 @@ def test_unrolled_look_ahead_equals_the_rolled_one_float64(kind):
         for unroll in (1, 3):
             cfg = online.OnlineConfig(model=config, horizon=10, unroll=unroll)
             state, outs[unroll] = jax.jit(online.run_stream)(params, online.init(params, cfg), online.Frame(t, p))
-            scans = [e for e in jax.make_jaxpr(online.predict)(params, state).jaxpr.eqns if e.primitive.name == "scan"]
+            jaxpr = jax.make_jaxpr(online.predict)(params, state).jaxpr
+            scans = [e for e in jaxpr_eqns(jaxpr) if e.primitive.name == "scan"]
             assert [e.params["unroll"] for e in scans] == [unroll] * (1 if kind == "nae" else 2)
         np.testing.assert_allclose(outs[3].mean, outs[1].mean, rtol=0, atol=1e-12)
         with pytest.raises(ValueError, match="unroll"):
