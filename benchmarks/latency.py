@@ -336,9 +336,10 @@ def markdown(result: dict) -> str:
               + (f", in-cache bandwidth {m['machine_measured']['cache_bandwidth_GBps']:.1f} GB/s"
                  if "cache_bandwidth_GBps" in m["machine_measured"] else "")
               + f" ({m['machine_measured']['how']}). "
-              f"torch: {m.get('torch')}; torch vs jaxnae predictions agree to "
-              f"{m.get('torch_vs_jaxnae_max_abs_m', float('nan')):.1e} m. Load average before/after: "
-              f"{m['load_before']} / {m['load_after']}."]
+              + (f"torch {m.get('torch')}; torch vs jaxnae predictions agree to "
+                 f"{m['torch_vs_jaxnae_max_abs_m']:.1e} m. " if "torch_vs_jaxnae_max_abs_m" in m
+                 else "torch not run. ")
+              + f"Load average before/after: {m['load_before']} / {m['load_after']}."]
     return "\n".join(lines) + "\n"
 
 

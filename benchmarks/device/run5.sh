@@ -11,6 +11,8 @@
 # of it, so a tar stays under the 16 MiB a returned file may have, and 16 runs (four tars and the nvidia-smi
 # line) under the 8 files and 64 MiB a call returns. To resume, what .gpu carries (data 11 MB, 3.2 MB a last.npz)
 # and the repository must stay under 64 MiB: about 10 runs a call.
+# UNROLL: the trainer's --unroll (frames per scan iteration; 1 by default). On one H200, 8 ran a Banana epoch
+# 1.8x faster than 1 and compiled 2-3x longer (session 40, benchmarks/results/session40_unroll_gpu/).
 source benchmarks/device/setup.sh
 export PYTHONUNBUFFERED=1
 RUNS=${RUNS:-"Bamboo:0 Bamboo:1 Gourd:0 Gourd:1 Bottle:0 Green:3"}
@@ -29,7 +31,7 @@ for r in $RUNS; do
   if [ "$tag" = "$seed" ]; then seeds="--seed $seed"; else seeds="--seeds $seed"; fi
   names="$names $name"
   python3 -m jaxnae.train --data .gpu/data/origin --object $obj --model $model --out $R/$name $extra $resume \
-    --epochs $epochs --eval-every 10 $seeds --no-progress --time-limit ${T:-470} >> $R/$name.log 2>&1 &
+    --epochs $epochs --eval-every 10 $seeds --no-progress --unroll ${UNROLL:-1} --time-limit ${T:-470} >> $R/$name.log 2>&1 &
 done
 wait
 date -u
