@@ -28,10 +28,16 @@ def _leaves(path):
     return [np.asarray(x) for x in jax.tree.leaves(params)]
 
 
+def _short_config(root, out, model, **kw):
+    """test_short_training_lowers_the_loss's run: tests that build its epoch with its data reuse the compiled
+    program (the run's XLA cache, tests/conftest.py) instead of compiling their own."""
+    return train.Config(data=root, object="Banana", model=model, out=str(out), epochs=30, width=16, layers=1,
+                        splits=1, batch_size=4, eval_every=1000, lr=3e-3, warmup_epochs=1, **kw)
+
+
 @pytest.mark.parametrize("model", ["nae", "nae_df"])
 def test_short_training_lowers_the_loss(synthetic_root, tmp_path, model):
-    config = train.Config(data=synthetic_root, object="Banana", model=model, out=str(tmp_path / model), epochs=30,
-                          width=16, layers=1, splits=1, batch_size=4, eval_every=1000, lr=3e-3, warmup_epochs=1)
+    config = _short_config(synthetic_root, tmp_path / model, model)
     last = train.run(config, progress=False)
     rows = [json.loads(line) for line in open(tmp_path / model / "metrics.jsonl")]
     assert [r["epoch"] for r in rows] == list(range(1, 31))
@@ -471,7 +477,7 @@ def _seed_config(root, out, model="nae", **kw):
 
 
 def test_stacked_epoch_of_nae_df_steps_each_seed_as_alone(synthetic_root, tmp_path):
-    config = _seed_config(synthetic_root, tmp_path / "x", "nae_df")
+    config = _short_config(synthetic_root, tmp_path / "x", "nae_df")
     tr = train.prepare(train.load_training_data(config)[0].trajectories)
     init, epoch = train.make_train(config, tr)
     _, stacked_epoch = train.make_train(config, tr, stacked=True)
