@@ -28,11 +28,11 @@ def _leaves(path):
     return [np.asarray(x) for x in jax.tree.leaves(params)]
 
 
-def _short_config(root, out, model, **kw):
+def _short_config(root, out, model):
     """test_short_training_lowers_the_loss's run: tests that build its epoch with its data reuse the compiled
     program (the run's XLA cache, tests/conftest.py) instead of compiling their own."""
     return train.Config(data=root, object="Banana", model=model, out=str(out), epochs=30, width=16, layers=1,
-                        splits=1, batch_size=4, eval_every=1000, lr=3e-3, warmup_epochs=1, **kw)
+                        splits=1, batch_size=4, eval_every=1000, lr=3e-3, warmup_epochs=1)
 
 
 @pytest.mark.parametrize("model", ["nae", "nae_df"])
