@@ -273,23 +273,25 @@ def warmup_cosine_schedule(
     ``W = 0`` starts at ``peak``; ``D = 0`` drops to ``end`` at step ``W + 1``.
     Negative steps are treated as 0.  Returns a float scalar (default float
     dtype) per step, elementwise for an array of steps.
+
+    The four values and ``W``, ``D`` may be arrays, traced ones too (e.g. jit
+    arguments, so that runs differing only in them share one compiled
+    program); Python numbers are checked here, traced ones cannot be.
     """
-    if warmup_steps < 0 or decay_steps < 0:
+    if any(not isinstance(x, jax.core.Tracer) and x < 0 for x in (warmup_steps, decay_steps)):
         raise ValueError("warmup_steps and decay_steps must be >= 0")
 
     def schedule(step):
         s = jnp.maximum(jnp.asarray(step), 0).astype(jnp.result_type(float))
-        if warmup_steps > 0:
-            warm = init_value + (peak_value - init_value) * jnp.minimum(s / warmup_steps, 1.0)
-        else:
-            warm = jnp.full_like(s, peak_value)
-        if decay_steps > 0:
-            frac = jnp.clip((s - warmup_steps) / decay_steps, 0.0, 1.0)
-            cosine = end_value + (peak_value - end_value) * 0.5 * (1.0 + jnp.cos(jnp.pi * frac))
-            # Exactly end_value once decayed (cos(pi) is not exactly -1 in float).
-            cosine = jnp.where(frac >= 1.0, end_value, cosine)
-        else:
-            cosine = jnp.full_like(s, end_value)
-        return jnp.where(s <= warmup_steps, warm, cosine)
+        w = jnp.asarray(warmup_steps, s.dtype)
+        d = jnp.asarray(decay_steps, s.dtype)
+        # max(., 1) only guards the branch that where() discards (W = 0 or D = 0): no division by zero
+        warm = jnp.where(w > 0, init_value + (peak_value - init_value) * jnp.minimum(s / jnp.maximum(w, 1.0), 1.0),
+                         peak_value)
+        frac = jnp.where(d > 0, jnp.clip((s - w) / jnp.maximum(d, 1.0), 0.0, 1.0), 1.0)
+        cosine = end_value + (peak_value - end_value) * 0.5 * (1.0 + jnp.cos(jnp.pi * frac))
+        # Exactly end_value once decayed (cos(pi) is not exactly -1 in float).
+        cosine = jnp.where(frac >= 1.0, end_value, cosine)
+        return jnp.where(s <= w, warm, cosine)
 
     return schedule

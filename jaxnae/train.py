@@ -315,24 +315,57 @@ def steps_per_epoch(config: Config, n: int) -> int:
     return max(1, n // min(config.batch_size, n))
 
 
-def make_optimizer(config: Config, n_train: int) -> optim.GradientTransformation:
+class OptimizerSettings(NamedTuple):
+    """The optimiser's numbers (``optimizer_settings``). The jitted epoch takes them as an argument (float32 and
+    int32 scalars) instead of baking them into its program, so runs that differ only in these (learning rate,
+    schedule length, weight decay, clipping, learning-rate factors) share one compilation: a sweep over them,
+    a resume with a longer schedule, the tests' short runs."""
+
+    lr: float  # peak learning rate
+    end_lr: float  # learning rate at the end of the cosine
+    warmup_steps: int  # optimiser steps of the linear warm-up
+    decay_steps: int  # optimiser steps of the cosine after it
+    weight_decay: float  # AdamW's decoupled decay
+    clip_norm: float  # global gradient norm bound
+    filter_lr_scale: float  # NAE-DF: learning-rate factor of the noise head and log Q
+    nae_lr_scale: float  # NAE-DF: learning-rate factor of its NAE
+    feature_lr_scale: float  # learning-rate factor of the encoder's orientation rows
+
+
+def optimizer_settings(config: Config, n_train: int) -> OptimizerSettings:
+    """``config``'s optimiser numbers for ``n_train`` training throws (Python numbers)."""
+    steps = steps_per_epoch(config, n_train)
+    warmup = config.warmup_epochs * steps
+    return OptimizerSettings(lr=config.lr, end_lr=config.lr * config.end_lr_ratio, warmup_steps=warmup,
+                             decay_steps=max(1, config.epochs * steps - warmup), weight_decay=config.weight_decay,
+                             clip_norm=config.clip_norm, filter_lr_scale=config.filter_lr_scale,
+                             nae_lr_scale=config.nae_lr_scale, feature_lr_scale=config.feature_lr_scale)
+
+
+def _settings_arrays(settings: OptimizerSettings) -> OptimizerSettings:
+    return OptimizerSettings(*(jnp.asarray(x, jnp.int32 if isinstance(x, int) else jnp.float32) for x in settings))
+
+
+def make_optimizer(config: Config, n_train: int, settings: OptimizerSettings | None = None
+                   ) -> optim.GradientTransformation:
     """Global-norm clipping, AdamW on the warm-up + cosine schedule; for NAE-DF the filter's noise parameters
     take ``filter_lr_scale`` times the step and its NAE ``nae_lr_scale`` times (0: the filter alone learns), and
     the encoder's orientation rows ``feature_lr_scale`` times. Adam moves a parameter by about the learning rate
     per step, so at a fine-tuning rate of 1e-4 a few hundred steps move log Q and the noise head's bias
     (log-scale quantities of order 1) by a few hundredths: without the factor the "learned" noise stays at its
     initial value (it did in every NAE-DF file shipped before 2026-12-16, session 7); the orientation rows,
-    started at zero, likewise."""
-    steps = steps_per_epoch(config, n_train)
-    warmup = config.warmup_epochs * steps
-    schedule = optim.warmup_cosine_schedule(config.lr, warmup, max(1, config.epochs * steps - warmup),
-                                            end_value=config.lr * config.end_lr_ratio)
-    parts = [optim.clip_by_global_norm(config.clip_norm), optim.adamw(schedule, weight_decay=config.weight_decay)]
+    started at zero, likewise.
+
+    ``settings``: the numbers to use (e.g. traced arrays inside the jitted epoch), by default ``config``'s; the
+    chain's structure (which parts it has, hence its state) comes from ``config`` alone."""
+    s = optimizer_settings(config, n_train) if settings is None else settings
+    schedule = optim.warmup_cosine_schedule(s.lr, s.warmup_steps, s.decay_steps, end_value=s.end_lr)
+    parts = [optim.clip_by_global_norm(s.clip_norm), optim.adamw(schedule, weight_decay=s.weight_decay)]
     if (config.model == "nae_df" and (config.filter_lr_scale, config.nae_lr_scale) != (1.0, 1.0)) or (
             config.orientation_input and config.feature_lr_scale != 1.0):
-        parts.append(optim.scale_by_tree(partial(_lr_factors, config)))
+        parts.append(optim.scale_by_tree(partial(_lr_factors, s)))
     if config.ema_epochs > 0:
-        parts.append(optim.track_average(1.0 - 1.0 / max(1.0, config.ema_epochs * steps)))
+        parts.append(optim.track_average(1.0 - 1.0 / max(1.0, config.ema_epochs * steps_per_epoch(config, n_train))))
     return optim.chain(*parts)
 
 
@@ -345,7 +378,7 @@ def evaluated_params(config: Config, state: TrainState):
     return _join_norm(optim.average_of(state.opt_state), _split_norm(state.params)[1])
 
 
-def _lr_factors(config: Config, tree):
+def _lr_factors(settings: OptimizerSettings, tree):
     """Learning-rate factors of the trainable parameters, one per leaf (broadcast against it): NAE-DF's noise
     head and Q ``filter_lr_scale``, its NAE ``nae_lr_scale``; the encoder's rows of the orientation features
     ``feature_lr_scale`` (a [9 + F, 1] column, times NAE-DF's ``nae_lr_scale``); 1 elsewhere."""
@@ -353,12 +386,12 @@ def _lr_factors(config: Config, tree):
     factors = jax.tree.map(lambda _: 1.0, inner)
     n_rows = inner.encoder.weight.shape[0]
     if n_rows > nae.STATE_DIM:
-        rows = jnp.where(jnp.arange(n_rows) >= nae.STATE_DIM, config.feature_lr_scale, 1.0)[:, None]
+        rows = jnp.where(jnp.arange(n_rows) >= nae.STATE_DIM, settings.feature_lr_scale, 1.0)[:, None]
         factors = factors._replace(encoder=factors.encoder._replace(weight=rows))
     if not isinstance(tree, nae_df.NAEDFParams):
         return factors
-    scale = config.filter_lr_scale
-    factors = jax.tree.map(lambda f: f * config.nae_lr_scale, factors)
+    scale = settings.filter_lr_scale
+    factors = jax.tree.map(lambda f: f * settings.nae_lr_scale, factors)
     return tree._replace(nae=factors, noise_head=jax.tree.map(lambda _: scale, tree.noise_head), log_q=scale)
 
 
@@ -385,11 +418,12 @@ def make_train(config: Config, train: TrainData, mesh: jax.sharding.Mesh | None 
     batch = min(config.batch_size, n)
     sharding.check_divisible(batch, mesh, "batch size (min(--batch-size, training throws))")
     n_batches = steps_per_epoch(config, n)
-    pivot = pivot_of(train)
-    opt = make_optimizer(config, n)
+    pivot = sharding.replicate(pivot_of(train), mesh)  # an argument too: other throws, the same program
+    opt = make_optimizer(config, n)  # its init (the state's structure); the epoch builds it on its settings
     placed = sharding.replicate(train, mesh)
+    settings = sharding.replicate(_settings_arrays(optimizer_settings(config, n)), mesh)
 
-    def throw_loss(params, train, idx, key):
+    def throw_loss(params, train, pivot, idx, key):
         k_aug, k_split = jax.random.split(key)
         rot, shift = augment.sample(k_aug, aconf)
         throw = losses.Throw(
@@ -404,11 +438,11 @@ def make_train(config: Config, train: TrainData, mesh: jax.sharding.Mesh | None 
             terms = losses.nae_df_terms(params, lconf, mconf.filter, throw, k_split, mconf)
         return losses.total(lconf, terms), terms
 
-    def batch_loss(trainable, norm, train, idx, key):
+    def batch_loss(trainable, norm, train, pivot, idx, key):
         params = _join_norm(trainable, norm)
         idx = sharding.constrain_batch(idx, mesh)
         keys = sharding.constrain_batch(jax.random.split(key, idx.shape[0]), mesh)
-        loss, terms = jax.vmap(throw_loss, in_axes=(None, None, 0, 0))(params, train, idx, keys)
+        loss, terms = jax.vmap(throw_loss, in_axes=(None, None, None, 0, 0))(params, train, pivot, idx, keys)
         return jnp.mean(loss), jax.tree.map(jnp.mean, terms)
 
     # jitted, as one program each: called eagerly, their ops would be compiled one by one
@@ -426,7 +460,8 @@ def make_train(config: Config, train: TrainData, mesh: jax.sharding.Mesh | None 
         opt_state = jax.jit(opt.init)(trainable)
         return sharding.replicate(TrainState(params, opt_state, jnp.zeros((), jnp.int32), key), mesh)
 
-    def epoch_on_mesh(state: TrainState, train: TrainData):
+    def epoch_on_mesh(state: TrainState, train: TrainData, settings: OptimizerSettings, pivot: jax.Array):
+        opt = make_optimizer(config, n, settings)
         key = jax.random.fold_in(state.key, state.epoch)
         k_perm, k_steps = jax.random.split(key)
         order = jax.random.permutation(k_perm, n)[: n_batches * batch].reshape(n_batches, batch)
@@ -435,7 +470,7 @@ def make_train(config: Config, train: TrainData, mesh: jax.sharding.Mesh | None 
         def step(carry, inputs):
             trainable, opt_state = carry
             idx, k = inputs
-            (loss, terms), grads = jax.value_and_grad(batch_loss, has_aux=True)(trainable, norm, train, idx, k)
+            (loss, terms), grads = jax.value_and_grad(batch_loss, has_aux=True)(trainable, norm, train, pivot, idx, k)
             updates, opt_state = opt.update(grads, opt_state, trainable)
             return (optim.apply_updates(trainable, updates), opt_state), (loss, terms, optim.global_norm(grads))
 
@@ -445,15 +480,15 @@ def make_train(config: Config, train: TrainData, mesh: jax.sharding.Mesh | None 
         return TrainState(_join_norm(trainable, norm), opt_state, state.epoch + 1, state.key), out
 
     everywhere = sharding.replicated(mesh)
-    program = jax.vmap(epoch_on_mesh, in_axes=(0, None)) if stacked else epoch_on_mesh
-    jitted = jax.jit(program, in_shardings=(everywhere, everywhere), out_shardings=everywhere)
+    program = jax.vmap(epoch_on_mesh, in_axes=(0, None, None, None)) if stacked else epoch_on_mesh
+    jitted = jax.jit(program, in_shardings=(everywhere,) * 4, out_shardings=everywhere)
 
     def epoch(state: TrainState):
         """One epoch: (state, metrics); ``state`` replicated over the mesh (host arrays are placed there).
         ``epoch.lower(state)`` lowers the jitted program (``.compile().as_text()`` shows its collectives)."""
-        return jitted(sharding.replicate(state, mesh), placed)
+        return jitted(sharding.replicate(state, mesh), placed, settings, pivot)
 
-    epoch.lower = lambda state: jitted.lower(sharding.replicate(state, mesh), placed)
+    epoch.lower = lambda state: jitted.lower(sharding.replicate(state, mesh), placed, settings, pivot)
     return init, epoch
 
 
@@ -657,8 +692,9 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
 
     ``seeds``: one run per seed on the same throws, stepped together in one program (``make_train(...,
     stacked=True)``), each in ``OUT/seed<S>`` (``seed_configs``); returns the list of their last rows. A run
-    whose loss turns non-finite stops there, keeping its last good checkpoint, while the others go on; the
-    FloatingPointError naming it comes once they are done.
+    whose loss turns non-finite stops there, keeping its last good checkpoint, while the others go on (the
+    program still steps it, its results dropped: S runs, one compilation); the FloatingPointError naming it
+    comes once they are done.
     """
     from tqdm import tqdm
 
@@ -725,10 +761,10 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
                   file=sys.stderr)
             break
         start = time.perf_counter()
-        if several:
-            new, outs = epoch_fn(stack_states([states[i] for i in live]))
-            news = [state_of(new, j) for j in range(len(live))]
-            outs = [{k: float(v[j]) for k, v in outs.items()} for j in range(len(live))]
+        if several:  # every run, the stopped ones too (held at their last good state, their results dropped):
+            new, outs = epoch_fn(stack_states(states))  # one program for the whole run, no recompilation
+            news = [state_of(new, i) for i in live]
+            outs = [{k: float(v[i]) for k, v in outs.items()} for i in live]
         else:
             new, out = epoch_fn(states[0])
             news, outs = [new], [{k: float(v) for k, v in out.items()}]
@@ -742,7 +778,7 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
                 live.remove(i)
                 continue
             states[i] = new
-            rows[i] = {"epoch": epoch, **out, "epoch_time_s": took, **({"runs_stepped": len(news)} if several else {})}
+            rows[i] = {"epoch": epoch, **out, "epoch_time_s": took, **({"runs_stepped": len(configs)} if several else {})}
             if epoch % config.eval_every == 0 or epoch == config.epochs:
                 bests[i] = validate(c, new, rows[i], bests[i])
             checkpoint.save(last_path, sharding.to_host(new._asdict()),

@@ -15,10 +15,11 @@ def test_evaluate_writes_the_contracted_outputs(synthetic_root, tmp_path):
     ckpts = tmp_path / "checkpoints"
     for method, epochs in (("nae", 2), ("nae_df", 0), ("nae_orientation", 0)):
         # NAE-DF: no training epoch (its compile is the slow part), the filter as initialised on the NAE above,
-        # which a fine-tune validates and keeps as its epoch 0; the orientation NAE likewise starts as that NAE
+        # which a fine-tune validates and keeps as its epoch 0; the orientation NAE likewise starts as that NAE.
+        # The size and data of test_train's short runs: their compiled programs come from the run's XLA cache
         model, orientation = evaluate.LEARNED[method]
         config = train.Config(data=synthetic_root, object="Banana", model=model, out=str(tmp_path / method),
-                              epochs=epochs, width=8, layers=1, splits=1, batch_size=4, eval_every=1000,
+                              epochs=epochs, width=16, layers=1, splits=1, batch_size=4, eval_every=1000,
                               orientation_input=orientation,
                               init_from=str(tmp_path / "nae" / "best.npz") if method != "nae" else "")
         train.run(config, progress=False)

@@ -288,6 +288,10 @@ def test_schedule_closed_form(peak, W, D, end, init):
     _, scanned = jax.lax.scan(lambda c, s: (c, sched(s)), 0, jnp.asarray(steps))
     np.testing.assert_allclose(np.asarray(scanned), want, rtol=1e-12, atol=1e-15)
     assert float(sched(W + 1)) == pytest.approx(ref_schedule(W + 1, peak, W, D, end, init), rel=1e-12)
+    # Its numbers as jit arguments (traced: one program for every value) give the same schedule.
+    traced = jax.jit(lambda s, *a: optim.warmup_cosine_schedule(*a)(s))
+    got = traced(jnp.asarray(steps), peak, jnp.int32(W), jnp.int32(D), end, init)
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-12, atol=1e-15)
 
 
 @settings(max_examples=30, deadline=None)

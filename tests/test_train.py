@@ -59,6 +59,39 @@ def test_short_training_lowers_the_loss(synthetic_root, tmp_path, model):
         assert "L4" in rows[0]
 
 
+def test_runs_differing_in_optimiser_numbers_share_one_program(synthetic_root, tmp_path):
+    """The optimiser's numbers are arguments of the jitted epoch, not constants in it: configs that differ only
+    in them lower to the same program (one compilation for a sweep, a longer resume, the tests' short runs),
+    and inside it they act as the numbers of the optimiser built from the config."""
+    base = _short_config(synthetic_root, tmp_path / "a", "nae_df")
+    other = base._replace(lr=1e-3, epochs=7, warmup_epochs=3, end_lr_ratio=0.3, weight_decay=1e-2, clip_norm=0.5,
+                          filter_lr_scale=30.0, nae_lr_scale=0.5)
+    tr = train.prepare(train.load_training_data(base)[0].trajectories)
+    programs = []
+    for config in (base, other, base._replace(ema_epochs=2.0)):
+        init, epoch = train.make_train(config, tr)
+        programs.append(epoch.lower(init(jax.random.PRNGKey(0))).as_text())
+    assert programs[0] == programs[1]
+    assert programs[2] != programs[0]  # the chain's structure (here: a parameter average) still comes from the config
+
+    n = int(tr.inputs.shape[0])
+    trainable, _ = train._split_norm(train.make_train(other, tr)[0](jax.random.PRNGKey(1)).params)
+    concrete = train.make_optimizer(other, n)
+    settings = train._settings_arrays(train.optimizer_settings(other, n))
+    traced = jax.jit(lambda g, st, p, s: train.make_optimizer(other, n, s).update(g, st, p))
+    rng = np.random.default_rng()
+    for count in (0, 4, 40, 500):  # warm-up (0: a zero step), cosine, after it
+        grads = jax.tree.map(lambda x: jnp.asarray(rng.normal(size=x.shape), x.dtype), trainable)
+        state = concrete.init(trainable)
+        state = (state[0], state[1]._replace(count=jnp.int32(count)), *state[2:])
+        want, _ = concrete.update(grads, state, trainable)
+        got, _ = traced(grads, state, trainable, settings)
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-12)
+        wrong, _ = traced(grads, state, trainable, settings._replace(lr=jnp.float32(2e-3), end_lr=jnp.float32(1e-4)))
+        assert count == 0 or not any(np.allclose(a, b) for a, b in zip(jax.tree.leaves(wrong), jax.tree.leaves(want)))
+
+
 def test_orientation_input_trains_saves_and_predicts(tumbling_root, tmp_path):
     from jaxnae import evaluate, predictors
 
@@ -548,11 +581,13 @@ def test_seeds_stopped_by_the_time_limit_resume_to_the_uninterrupted_runs(synthe
 
 def test_a_seed_whose_loss_turns_non_finite_stops_alone(synthetic_root, tmp_path, monkeypatch):
     made = train.make_train
+    stacks = []  # the number of runs in each epoch's program call
 
     def poisoned(*args, **kwargs):  # the second run's loss is NaN from its second epoch on
         init, epoch = made(*args, **kwargs)
 
         def bad_epoch(state):
+            stacks.append(state.epoch.shape)
             new, out = epoch(state)
             return new, {**out, "loss": out["loss"].at[1].set(jnp.where(new.epoch[1] >= 2, jnp.nan, out["loss"][1]))}
         return init, bad_epoch
@@ -565,6 +600,7 @@ def test_a_seed_whose_loss_turns_non_finite_stops_alone(synthetic_root, tmp_path
     assert checkpoint.read_meta(str(out / "seed6" / "last.npz"))["epoch"] == 3
     assert [json.loads(line)["epoch"] for line in open(out / "seed6" / "metrics.jsonl")] == [1, 2, 3]
     assert all(np.isfinite(x).all() for x in _leaves(str(out / "seed7" / "last.npz")))
+    assert stacks == [(2,)] * 3  # the stopped run stays in the program (no second compilation for one run)
 
 
 def test_seeds_flag_writes_a_folder_per_seed_and_refuses_what_it_cannot_run(synthetic_root, tmp_path, capsys):
