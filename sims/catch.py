@@ -699,17 +699,18 @@ def initial_carry(config: CatchConfig, d: mjx.Data, pred_state, axis_tar, q_home
                  jnp.array(False), jnp.array(False), q_home)
 
 
-def episode(scene_arrays, predictor_fns, pparams, world: World, q_home, params, ranges) -> Record:
-    """One world from release to ``config.frames`` frames: Record with a leading frame axis (F, ...).
-    params, ranges: nominal AeroParams and Ranges (to redo the world's ``randomize`` on the catch model)."""
+def episode(scene_arrays, predictor_fns, pparams, world: World, q_home, params, ranges) -> tuple:
+    """One world from release to ``config.frames`` frames: (the predictor's state after the last frame given to
+    it, Record with a leading frame axis (F, ...)). params, ranges: nominal AeroParams and Ranges (to redo the
+    world's ``randomize`` on the catch model)."""
     model, config, arm, axis_tar = scene_arrays
     p_init, _ = predictor_fns
     model, d = world_data(model, world, q_home, params, ranges)
     carry = initial_carry(config, d, p_init(pparams, world), axis_tar, q_home)
     scene_arrays = (model, config, arm, axis_tar)
-    _, rec = jax.lax.scan(lambda c, k: frame_step(scene_arrays, predictor_fns, pparams, world, c, k),
-                          carry, jnp.arange(config.frames))
-    return rec
+    carry, rec = jax.lax.scan(lambda c, k: frame_step(scene_arrays, predictor_fns, pparams, world, c, k),
+                              carry, jnp.arange(config.frames))
+    return carry.pred, rec
 
 
 def classify(rec: Record, world: World, config: CatchConfig, arm: ur5.ArmConfig) -> np.ndarray:
@@ -766,10 +767,11 @@ def summarize(outcomes: np.ndarray) -> dict:
             "outcomes": outcome_names(outcomes)}
 
 
-def make_runner(scene: Scene, pred: Predictor, per_world: bool = False):
+def make_runner(scene: Scene, pred: Predictor, per_world: bool = False, final_state: bool = False):
     """A jitted function (keys (N, 2), predictor params) -> (Record (N, F, ...), World (N)); compiles once
     per (scene, predictor, N). ``per_world``: the predictor params carry a leading world axis (N) (e.g. one
-    oracle offset per world), else they are shared."""
+    oracle offset per world), else they are shared. ``final_state``: a third result, each world's predictor
+    state after the episode (N, ...), e.g. what a recording predictor saw."""
     config = scene.config
     profile = throws.Profile(*(jnp.asarray(x, jnp.float32) for x in scene.profile))
     ranges = throws.Ranges(*(jnp.asarray(x, jnp.float32) for x in scene.ranges))
@@ -781,9 +783,9 @@ def make_runner(scene: Scene, pred: Predictor, per_world: bool = False):
     def run(flight_model, model, params, profile, ranges, q_home, pparams, keys):
         worlds = jax.vmap(lambda key: make_world((flight_model, params, profile, ranges, config), key))(keys)
         scene_arrays = (model, config, scene.arm, axis_tar)
-        rec = jax.vmap(lambda w, pp: episode(scene_arrays, fns, pp, w, q_home, params, ranges),
-                       in_axes=(0, 0 if per_world else None))(worlds, pparams)
-        return rec, worlds
+        states, rec = jax.vmap(lambda w, pp: episode(scene_arrays, fns, pp, w, q_home, params, ranges),
+                               in_axes=(0, 0 if per_world else None))(worlds, pparams)
+        return (rec, worlds, states) if final_state else (rec, worlds)
 
     return lambda keys, pparams=pred.params: run(scene.flight_model, scene.model, scene.aero, profile, ranges,
                                                  q_home, pparams, keys)

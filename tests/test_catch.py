@@ -194,21 +194,48 @@ def test_follow_point_moves_past_the_target_along_the_horizontal_arrival():
     np.testing.assert_allclose(np.asarray(still), 0.0, atol=1e-7)
 
 
+class _Seen(NamedTuple):
+    """What a recording predictor was given, in order: the loop's own account of its inputs."""
+
+    rotation: jax.Array  # (F, 3, 3) orientations
+    t: jax.Array  # (F,) s, stamps
+    count: jax.Array  # () frames given
+
+
+def _recording_oracle(config: catch.CatchConfig) -> catch.Predictor:
+    """The oracle (``catch.predictor("oracle")``), also recording every frame the loop gives it."""
+    oracle = catch.predictor("oracle", config.horizon)
+    frames = config.frames
+
+    def init(params, world):
+        return oracle.init(params, world), _Seen(jnp.zeros((frames, 3, 3)), jnp.zeros(frames), jnp.zeros((), jnp.int32))
+
+    def step(params, state, t, position, rotation):
+        inner, seen = state
+        inner, times, points, valid = oracle.step(params, inner, t, position, rotation)
+        seen = _Seen(seen.rotation.at[seen.count].set(rotation), seen.t.at[seen.count].set(t), seen.count + 1)
+        return (inner, seen), times, points, valid
+
+    return catch.Predictor("oracle", oracle.params, init, step)
+
+
 @pytest.fixture(scope="module")
 def three_catches():
+    """Three oracle catches (one a deliberately wrong oracle), one compile of the whole loop for the tests
+    below: (scene, Record, World, outcomes, what the predictor was given)."""
     config = catch.CatchConfig()  # the full 1.5 s: a slow, high throw may not come down within a shorter episode
     scene = catch.build("banana", config)
-    run = catch.make_runner(scene, catch.predictor("oracle", config.horizon), per_world=True)
+    run = catch.make_runner(scene, _recording_oracle(config), per_world=True, final_state=True)
     offsets = jnp.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.25, 0.0, 0.0]])  # dataset frame: 25 cm in X
     # fixed throws: even the oracle loses a few percent of random throws (bounced out of the net), so 2 of 2
     # random throws made this test fail now and then; the success rate itself is the benchmark's (sims.catch)
     keys = throws.world_keys(0, 0, 3)
-    rec, worlds = run(keys, offsets)
-    return scene, rec, worlds, catch.classify(rec, worlds, config, scene.arm)
+    rec, worlds, (_, seen) = run(keys, offsets)
+    return scene, rec, worlds, catch.classify(rec, worlds, config, scene.arm), seen
 
 
 def test_oracle_catches_and_wrong_predictor_misses(three_catches):
-    scene, rec, worlds, outcome = three_catches
+    scene, rec, worlds, outcome, _ = three_catches
     assert np.all(np.isfinite(np.asarray(rec.obj_pos)))
     assert list(outcome[:2]) == [catch.SUCCESS, catch.SUCCESS], outcome
     assert outcome[2] != catch.SUCCESS and catch.CAUSES[outcome[2]] in ("missed", "unreachable"), outcome
@@ -221,7 +248,7 @@ def test_oracle_catches_and_wrong_predictor_misses(three_catches):
 
 
 def test_aimed_throws_come_down_in_the_aim_disc(three_catches):
-    scene, rec, worlds, _ = three_catches
+    scene, rec, worlds, _, _ = three_catches
     cp = np.asarray(worlds.crossing_point)
     assert np.all(np.isfinite(np.asarray(worlds.crossing)))
     r = np.linalg.norm(cp[:, :2] - np.asarray(scene.config.aim_centre[:2]), axis=-1)
@@ -424,54 +451,26 @@ def test_mocap_rotation_against_the_dataset_writer():
     np.testing.assert_allclose(zero, noise_free[0], atol=1e-12)
 
 
-class _Probe(NamedTuple):
-    rotation: jax.Array  # (frames, 3, 3) what the predictor was given, in order
-    t: jax.Array  # (frames,) s
-    count: jax.Array  # () frames given
-
-
-def test_the_loop_gives_the_predictor_the_mocap_orientation_after_the_perception_latency():
-    """A probe predictor in the real loop records what it is given: frame j's stamp and the orientation of the
-    object after j frames of physics, with frame j's rotation noise, one perception latency later."""
+def test_the_loop_gives_the_predictor_the_mocap_orientation_after_the_perception_latency(three_catches):
+    """The recording oracle in the real loop (the fixture's) was given, in order, frame j's stamp and the
+    orientation of the object after j frames of physics, with frame j's rotation noise, one perception
+    latency later: every frame of the episode but the last latency's."""
     from jaxnae import data
 
-    frames = 5
-    config = catch.CatchConfig()
-    scene = catch.build("banana", config)
-    profile = throws.Profile(*(jnp.asarray(x, jnp.float32) for x in scene.profile))
+    scene, rec, worlds, _, seen = three_catches
+    config = scene.config
     ranges = throws.Ranges(*(jnp.asarray(x, jnp.float32) for x in scene.ranges))
-    world = catch.make_world((scene.flight_model, scene.aero, profile, ranges, config),
-                             throws.world_keys(0, 0, 1)[0])
-    assert float(jnp.std(world.rot_noise)) > 0.1 * float(ranges.quat_noise)
-
-    def probe_step(params, state, t, position, rotation):
-        state = _Probe(state.rotation.at[state.count].set(rotation), state.t.at[state.count].set(t),
-                       state.count + 1)
-        return state, jnp.zeros(config.horizon), jnp.zeros((config.horizon, 3)), jnp.array(False)
-
-    axis_tar = jnp.asarray(catch.basket_axis(config), jnp.float32)
-    q_home = jnp.asarray(scene.q_home, jnp.float32)
-    model, d = catch.world_data(scene.model, world, q_home, scene.aero, ranges)
-    probe = _Probe(jnp.zeros((frames, 3, 3)), jnp.zeros(frames), jnp.zeros((), jnp.int32))
-    carry = catch.initial_carry(config, d, probe, axis_tar, q_home)
-    fns = (None, probe_step)
-
-    @jax.jit
-    def run(carry):
-        scene_arrays = (model, config, scene.arm, axis_tar)
-        return jax.lax.scan(lambda c, k: catch.frame_step(scene_arrays, fns, None, world, c, k),
-                            carry, jnp.arange(frames + config.perception_latency))
-
-    carry, rec = run(carry)
-    got = carry.pred
-    assert int(got.count) == frames
-    qpos = np.concatenate([np.asarray(world.qpos0)[None], np.asarray(rec.qpos)[:frames - 1, :7]]).astype(np.float64)
-    _, q_data = throws.to_dataset(qpos)
-    noise = np.asarray(world.rot_noise[:frames], np.float64)
-    reference = data.rotation_matrices(throws._quat_mul(q_data, throws._rotvec_quat(noise))[:, [1, 2, 3, 0]])
-    np.testing.assert_allclose(np.asarray(got.rotation), reference, atol=1e-5)
-    np.testing.assert_allclose(np.asarray(got.t), np.arange(frames) / catch.FRAME_HZ, atol=1e-6)
-    assert np.max(np.abs(reference[1:] - reference[:-1])) > 1e-3  # it tumbles: a frame off would not match
+    frames = config.frames - config.perception_latency
+    for i in range(len(seen.count)):
+        assert int(seen.count[i]) == frames
+        noise = np.asarray(worlds.rot_noise[i, :frames], np.float64)
+        assert float(np.std(noise)) > 0.1 * float(ranges.quat_noise)
+        qpos = np.concatenate([np.asarray(worlds.qpos0[i])[None], np.asarray(rec.qpos[i, :frames - 1, :7])])
+        _, q_data = throws.to_dataset(qpos.astype(np.float64))
+        reference = data.rotation_matrices(throws._quat_mul(q_data, throws._rotvec_quat(noise))[:, [1, 2, 3, 0]])
+        np.testing.assert_allclose(np.asarray(seen.rotation[i, :frames]), reference, atol=1e-5)
+        np.testing.assert_allclose(np.asarray(seen.t[i, :frames]), np.arange(frames) / catch.FRAME_HZ, atol=1e-6)
+        assert np.max(np.abs(reference[1:] - reference[:-1])) > 1e-3  # it tumbles: a frame off would not match
 
 
 def test_learned_predictors_refuse_a_checkpoint_of_another_kind():
