@@ -778,7 +778,8 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
                 live.remove(i)
                 continue
             states[i] = new
-            rows[i] = {"epoch": epoch, **out, "epoch_time_s": took, **({"runs_stepped": len(configs)} if several else {})}
+            stepped = {"runs_stepped": len(configs)} if several else {}  # runs in the program, stopped ones too
+            rows[i] = {"epoch": epoch, **out, "epoch_time_s": took, **stepped}
             if epoch % config.eval_every == 0 or epoch == config.epochs:
                 bests[i] = validate(c, new, rows[i], bests[i])
             checkpoint.save(last_path, sharding.to_host(new._asdict()),

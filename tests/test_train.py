@@ -598,7 +598,8 @@ def test_a_seed_whose_loss_turns_non_finite_stops_alone(synthetic_root, tmp_path
         train.run(_seed_config(synthetic_root, out), progress=False, seeds=[6, 7])
     assert checkpoint.read_meta(str(out / "seed7" / "last.npz"))["epoch"] == 1
     assert checkpoint.read_meta(str(out / "seed6" / "last.npz"))["epoch"] == 3
-    assert [json.loads(line)["epoch"] for line in open(out / "seed6" / "metrics.jsonl")] == [1, 2, 3]
+    survivor = [json.loads(line) for line in open(out / "seed6" / "metrics.jsonl")]
+    assert [r["epoch"] for r in survivor] == [1, 2, 3] and all(r["runs_stepped"] == 2 for r in survivor)
     assert all(np.isfinite(x).all() for x in _leaves(str(out / "seed7" / "last.npz")))
     assert stacks == [(2,)] * 3  # the stopped run stays in the program (no second compilation for one run)
 
