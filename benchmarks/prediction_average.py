@@ -56,9 +56,9 @@ def load_goal_predictions(eval_dir: str, method: str, object_name: str, names) -
     return out
 
 
-def score(goal_preds, trajectories) -> dict:
-    """Mean first hit / stay (s), goal errors at ``LEADS`` (cm) and the early-crossing share of goal
-    predictions [T_i, 3] on their throws."""
+def throw_rows(goal_preds, trajectories) -> np.ndarray:
+    """Per throw of goal predictions [T_i, 3] on their throws: [n, 3 + len(LEADS)] of first hit (s), stay (s),
+    early crossing (0/1) and the goal errors at ``LEADS`` (cm; NaN where a throw is shorter than the lead)."""
     rows = []
     for i, g in enumerate(goal_preds):
         n = int(trajectories.length[i])
@@ -68,23 +68,36 @@ def score(goal_preds, trajectories) -> dict:
         first, stay = metrics.leading_times(g, t, p, n)
         rows.append([first, stay, first - stay >= EARLY_S]
                     + [100 * metrics.goal_error_at_lead(g, t, p, n, lead) for lead in LEADS])
-    rows = np.array(rows, np.float64)
+    return np.array(rows, np.float64)
+
+
+def score(goal_preds, trajectories) -> dict:
+    """Mean first hit / stay (s), goal errors at ``LEADS`` (cm) and the early-crossing share of goal
+    predictions [T_i, 3] on their throws."""
+    rows = throw_rows(goal_preds, trajectories)
     out = {"first_hit_s": float(rows[:, 0].mean()), "stay_s": float(rows[:, 1].mean()),
            "early_crossing_share": float(rows[:, 2].mean()), "n": len(rows)}
     out.update({f"goal_error_cm_{lead}": float(np.nanmean(rows[:, 3 + j])) for j, lead in enumerate(LEADS)})
     return out
 
 
-def object_rows(root: str, eval_dir: str, object_name: str, methods) -> list:
+def throws_of_every_source(root: str, object_name: str, sources):
+    """The dataset's ``object_name`` throws that every (eval folder, method) of ``sources`` has predictions for:
+    (names, trajectories); none raises ``ValueError``."""
     dataset, _ = data.load_dataset(root, [object_name], split="all")
-    present = [throws_predicted(eval_dir, m, object_name) for m in methods]
+    present = [throws_predicted(eval_dir, m, object_name) for eval_dir, m in sources]
     keep = [i for i, name in enumerate(dataset.names) if all(name in s for s in present)]
     if not keep:
-        raise ValueError(f"{eval_dir}: no {object_name} throw has predictions of every method {list(methods)}")
+        raise ValueError(f"no {object_name} throw has predictions of every one of {list(sources)}")
     dataset = data.select(dataset, np.array(keep))
-    preds = {m: load_goal_predictions(eval_dir, m, object_name, dataset.names) for m in methods}
+    return dataset.names, dataset.trajectories
+
+
+def object_rows(root: str, eval_dir: str, object_name: str, methods) -> list:
+    names, trajectories = throws_of_every_source(root, object_name, [(eval_dir, m) for m in methods])
+    preds = {m: load_goal_predictions(eval_dir, m, object_name, names) for m in methods}
     preds[MEAN] = [np.mean(parts, 0) for parts in zip(*preds.values())]
-    return [{"object": object_name, "method": m, **score(g, dataset.trajectories)} for m, g in preds.items()]
+    return [{"object": object_name, "method": m, **score(g, trajectories)} for m, g in preds.items()]
 
 
 def markdown(result: dict) -> str:

@@ -177,6 +177,86 @@ def test_prediction_average_scores_each_method_and_their_mean(synthetic_root, tm
     assert f"{dataset.names[1]}.npz: field 'goal_pred'" in capsys.readouterr().err
 
 
+def _write_goal_predictions(folder, names, preds):
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, g in zip(names, preds):
+        np.savez(folder / f"{name}.npz", goal_pred=g.astype(np.float32))
+
+
+def test_shipping_rule_verdicts_on_made_predictions(synthetic_root, tmp_path, capsys):
+    """Predictions built around each throw's goal: 'shipped' 2 cm off with a chance crossing at frame 20;
+    'close' 0.5 cm off from frame 9 (higher first hit and stay, every goal error lower: ships); 'early' crossing
+    at frame 12 and 3 cm off elsewhere (higher first hit, every goal error higher: fails the rule); 'late' 0.2 cm
+    off but 3 cm off at 15 frames before the goal on every throw (stay lower on every throw: a resolved loss)."""
+    from benchmarks import shipping_rule
+    from jaxnae import data
+
+    dataset, _ = data.load_dataset(synthetic_root, ["Banana"], split="all")
+    tr, x = dataset.trajectories, np.array([1.0, 0.0, 0.0])
+    made = {k: [] for k in ("shipped", "close", "early", "late")}
+    want = {k: [] for k in made}  # first hit, stay (s), from the throw's own stamps
+    for i in range(len(dataset.names)):
+        n = int(tr.length[i])
+        t, goal = np.asarray(tr.t[i, :n], np.float64), np.asarray(tr.position[i, n - 1], np.float64)
+        lead = t[-1] - t
+        parts = {"shipped": np.tile(goal + 0.02 * x, (n, 1)), "close": np.tile(goal + 0.005 * x, (n, 1)),
+                 "early": np.tile(goal + 0.03 * x, (n, 1)), "late": np.tile(goal + 0.002 * x, (n, 1))}
+        parts["shipped"][20] = goal + 0.005 * x
+        parts["early"][12] = goal + 0.005 * x
+        parts["late"][n - 15] = goal + 0.03 * x
+        want["shipped"].append((lead[20], 0.0))
+        want["close"].append((lead[9], lead[9]))
+        want["early"].append((lead[12], 0.0))
+        want["late"].append((lead[9], lead[n - 14]))
+        for k, g in parts.items():
+            g[:9] = np.nan
+            made[k].append(g)
+    for k, preds in made.items():
+        _write_goal_predictions(tmp_path / k / "predictions" / "nae_df" / "Banana", dataset.names, preds)
+
+    def run(candidate, shipped):
+        out = tmp_path / f"{candidate}-{shipped}.json"
+        args = ["--data", synthetic_root, "--candidate", str(tmp_path / candidate), "--shipped",
+                str(tmp_path / shipped), "--method", "nae_df", "--object", "Banana", "--json", str(out)]
+        assert shipping_rule.main(args) == 0
+        return json.loads(out.read_text())["result"]
+
+    close = run("close", "shipped")
+    np.testing.assert_allclose(close["first_hit_s"], np.mean(want["close"], 0)[0:1].tolist()
+                               + np.mean(want["shipped"], 0)[0:1].tolist(), rtol=1e-5)
+    np.testing.assert_allclose(close["stay_s"], [np.mean(want["close"], 0)[1], 0.0], rtol=1e-5, atol=1e-9)
+    for lead in ("0.1", "0.2", "0.3"):
+        np.testing.assert_allclose(close["goal_error_cm"][lead], [0.5, 2.0], rtol=1e-4)
+    assert close["first_hit_paired_s"]["better"] == len(dataset.names) and close["goal_errors_lower"] == 3
+    assert close["passes_rule"] and close["stay_not_resolved_worse"] and close["ships"]
+    back = run("shipped", "close")  # the same pair the other way round
+    assert not back["passes_rule"] and not back["stay_not_resolved_worse"] and not back["ships"]
+
+    early = run("early", "shipped")
+    np.testing.assert_allclose(early["first_hit_paired_s"]["mean"],
+                               np.mean(np.array(want["early"])[:, 0] - np.array(want["shipped"])[:, 0]), rtol=1e-5)
+    assert early["first_hit_paired_s"]["mean"] > 0 and early["goal_errors_lower"] == 0
+    assert not early["passes_rule"] and early["stay_not_resolved_worse"] and not early["ships"]
+
+    late = run("late", "close")  # first hit the same, stay lower on every throw
+    assert late["first_hit_paired_s"]["equal"] == len(dataset.names) and late["stay_paired_s"]["worse"] == len(
+        dataset.names)
+    np.testing.assert_allclose(late["stay_s"][0], np.mean(np.array(want["late"])[:, 1]), rtol=1e-5)
+    assert late["stay_paired_s"]["ci95"][1] < 0 and not late["stay_not_resolved_worse"] and not late["passes_rule"]
+    assert "ships: no" in (tmp_path / "late-close.md").read_text()
+
+    (tmp_path / "early" / "predictions" / "nae_df" / "Banana" / f"{dataset.names[0]}.npz").unlink()
+    np.savez(tmp_path / "early" / "predictions" / "nae_df" / "Banana" / f"{dataset.names[1]}.npz", goal=np.zeros(3))
+    capsys.readouterr()
+    args = ["--data", synthetic_root, "--candidate", str(tmp_path / "early"), "--shipped", str(tmp_path / "shipped"),
+            "--method", "nae_df", "--object", "Banana", "--json", str(tmp_path / "bad.json")]
+    assert shipping_rule.main(args) == 1
+    assert f"{dataset.names[1]}.npz: field 'goal_pred'" in capsys.readouterr().err
+    assert not (tmp_path / "bad.json").exists()
+    assert shipping_rule.main(args[:3] + [str(tmp_path / "nowhere")] + args[4:]) == 1
+    assert "no Banana throw has predictions" in capsys.readouterr().err
+
+
 def test_time_to_lt_reports_the_best_evaluation_of_both_stages_when_the_target_is_missed(synthetic_root, tmp_path,
                                                                                            monkeypatch):
     from benchmarks import train_throughput
