@@ -133,6 +133,12 @@ def test_start_state_rows_on_smooth_flights(synthetic_root, tmp_path):
     assert "| Banana | known_acc_8 |" in (tmp_path / "start.md").read_text()
 
 
+def _write_goal_predictions(folder, names, preds):
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, g in zip(names, preds):
+        np.savez(folder / f"{name}.npz", goal_pred=g.astype(np.float32))
+
+
 def test_prediction_average_scores_each_method_and_their_mean(synthetic_root, tmp_path, capsys):
     """Two predictors 2 cm off the goal on opposite sides, one of them crossing the 1 cm ball by chance at one
     frame: their frame-by-frame mean is exact, so it stays within 1 cm from frame 9 with no early crossing,
@@ -142,18 +148,18 @@ def test_prediction_average_scores_each_method_and_their_mean(synthetic_root, tm
 
     dataset, _ = data.load_dataset(synthetic_root, ["Banana"], split="all")
     tr, off = dataset.trajectories, np.array([0.02, 0.0, 0.0])
-    want_first = []
-    for i, name in enumerate(dataset.names):
+    want_first, made = [], {"a": [], "b": []}
+    for i in range(len(dataset.names)):
         n = int(tr.length[i])
         goal = np.asarray(tr.position[i, n - 1], np.float64)
         a, b = np.tile(goal + off, (n, 1)), np.tile(goal - off, (n, 1))
         a[:9] = b[:9] = np.nan
         a[20] = goal + off / 4  # a chance crossing: 0.5 cm off
         want_first.append(float(tr.t[i, n - 1] - tr.t[i, 20]))
-        for method, g in (("a", a), ("b", b)):
-            folder = tmp_path / "eval" / "predictions" / method / "Banana"
-            folder.mkdir(parents=True, exist_ok=True)
-            np.savez(folder / f"{name}.npz", goal_pred=g.astype(np.float32))
+        made["a"].append(a)
+        made["b"].append(b)
+    for method, preds in made.items():
+        _write_goal_predictions(tmp_path / "eval" / "predictions" / method / "Banana", dataset.names, preds)
     out = tmp_path / "avg.json"
     args = ["--data", synthetic_root, "--eval", str(tmp_path / "eval"), "--json", str(out), "--objects", "Banana",
             "--methods", "a", "b"]
@@ -175,12 +181,6 @@ def test_prediction_average_scores_each_method_and_their_mean(synthetic_root, tm
     capsys.readouterr()
     assert prediction_average.main(args) == 1
     assert f"{dataset.names[1]}.npz: field 'goal_pred'" in capsys.readouterr().err
-
-
-def _write_goal_predictions(folder, names, preds):
-    folder.mkdir(parents=True, exist_ok=True)
-    for name, g in zip(names, preds):
-        np.savez(folder / f"{name}.npz", goal_pred=g.astype(np.float32))
 
 
 def test_shipping_rule_verdicts_on_made_predictions(synthetic_root, tmp_path, capsys):
@@ -222,8 +222,8 @@ def test_shipping_rule_verdicts_on_made_predictions(synthetic_root, tmp_path, ca
         return json.loads(out.read_text())["result"]
 
     close = run("close", "shipped")
-    np.testing.assert_allclose(close["first_hit_s"], np.mean(want["close"], 0)[0:1].tolist()
-                               + np.mean(want["shipped"], 0)[0:1].tolist(), rtol=1e-5)
+    np.testing.assert_allclose(close["first_hit_s"], [np.mean(want["close"], 0)[0], np.mean(want["shipped"], 0)[0]],
+                               rtol=1e-5)
     np.testing.assert_allclose(close["stay_s"], [np.mean(want["close"], 0)[1], 0.0], rtol=1e-5, atol=1e-9)
     for lead in ("0.1", "0.2", "0.3"):
         np.testing.assert_allclose(close["goal_error_cm"][lead], [0.5, 2.0], rtol=1e-4)
