@@ -185,6 +185,14 @@ def nae_df_trajectory(params: nae_df.NAEDFParams, config: ModelConfig, t, positi
     return nae_df.predict_from(params, config.filter, filtered, forced, k, dts, horizon)
 
 
+def compiled_config(config: ModelConfig) -> ModelConfig:
+    """The part of ``config`` that a batch program is compiled for: NAE ignores the filter's settings, and NAE-DF's
+    covariance scale (a calibration, one number) enters the program as an array. Files that differ only in
+    those (the shipped NAE-DF files of four objects; a file and its calibrated copy) share one compiled program."""
+    filter_config = nae_df.FilterConfig() if config.model == "nae" else config.filter._replace(cov_scale=1.0)
+    return config._replace(filter=filter_config)
+
+
 @partial(jax.jit, static_argnames=("config",))
 def _learned_batch(params, config: ModelConfig, t, position, mask, length, rotation=None):
     fn = nae_goal_predictions if config.model == "nae" else nae_df_goal_predictions
@@ -192,10 +200,10 @@ def _learned_batch(params, config: ModelConfig, t, position, mask, length, rotat
 
 
 @partial(jax.jit, static_argnames=("config",))
-def _beliefs_batch(params, config: ModelConfig, t, position, mask, length, rotation=None):
+def _beliefs_batch(params, config: ModelConfig, cov_scale, t, position, mask, length, rotation=None):
     goal = jax.vmap(nae_df_goal_beliefs, in_axes=(None, None, 0, 0, 0, 0, 0))(params, config, t, position, mask,
                                                                              length, rotation)
-    return goal.mean[..., :3], goal.cov[..., :3, :3]
+    return goal.mean[..., :3], goal.cov[..., :3, :3] * cov_scale
 
 
 @partial(jax.jit, static_argnames=("window",))
@@ -210,8 +218,12 @@ def newton(window: int) -> Predictor:
 
 
 def learned(name: str, params, config: ModelConfig) -> Predictor:
-    beliefs = partial(_beliefs_batch, params, config) if config.model == "nae_df" else None
-    return Predictor(name, partial(_learned_batch, params, config), beliefs, config.orientation_input)
+    check_model_config(config)
+    program = compiled_config(config)
+    beliefs = None
+    if config.model == "nae_df":
+        beliefs = partial(_beliefs_batch, params, program, np.float32(config.filter.cov_scale))
+    return Predictor(name, partial(_learned_batch, params, program), beliefs, config.orientation_input)
 
 
 FRAME_BUCKET = 32  # frames: batches are padded to a multiple of this, so objects and splits share a compile

@@ -71,8 +71,10 @@ def _throw(seed):
 
 
 def test_cov_scale_scales_the_covariance_and_leaves_the_mean():
+    """Per throw (the scale in the config) and through the predictor interface that evaluation and calibration
+    use, where a file and its calibrated copy share one compiled program, the scale entering it as an array."""
     seed = np.random.SeedSequence().entropy
-    config = predictors.ModelConfig(model="nae_df", width=8, layers=1)
+    config = predictors.ModelConfig(model="nae_df", width=8, layers=1, causal_window=13)  # shapes no other test has
     norm = nae.Normalizer(np.zeros(9, np.float32), np.full(9, 3.0, np.float32))
     params = predictors.init_params(config, jax.random.PRNGKey(seed % 2**31), norm)
     tr = _throw(seed)
@@ -88,6 +90,20 @@ def test_cov_scale_scales_the_covariance_and_leaves_the_mean():
     look1 = predictors.nae_df_trajectory(params, config, *args[:3], horizon=20)
     np.testing.assert_array_equal(np.asarray(look.mean), np.asarray(look1.mean))
     np.testing.assert_allclose(np.asarray(look.cov), scale * np.asarray(look1.cov), rtol=1e-6)
+
+    before = predictors._beliefs_batch._cache_size()
+    mean, cov = predictors.learned("nae_df", params, config).goal_beliefs(*tr[:4])
+    mean_s, cov_s = predictors.learned("nae_df", params, scaled).goal_beliefs(*tr[:4])
+    assert predictors._beliefs_batch._cache_size() == before + 1
+    np.testing.assert_array_equal(np.asarray(mean_s), np.asarray(mean))
+    got = np.asarray(cov_s)[0, ks]
+    np.testing.assert_allclose(got, scale * np.asarray(cov)[0, ks], rtol=1e-6, atol=0)
+    np.testing.assert_allclose(got, np.asarray(other.cov)[ks, :3, :3], rtol=1e-5, atol=1e-5 * np.abs(got).max())
+    assert not np.allclose(got, np.asarray(cov)[0, ks], rtol=1e-3)
+    plain = predictors.learned("nae", params.nae, config._replace(model="nae", filter=nae_df.FilterConfig()))
+    other_filter = predictors.learned("nae", params.nae, config._replace(
+        model="nae", filter=nae_df.FilterConfig(aligned_acceleration=False, nae_start=False, cov_scale=2.0)))
+    assert plain.goal_predictions.args[1] == other_filter.goal_predictions.args[1]  # NAE ignores the filter's settings
 
 
 @pytest.mark.parametrize("scale", [0.0, -1.0, float("nan"), float("inf")])
