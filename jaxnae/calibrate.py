@@ -10,7 +10,8 @@ follows χ²(3) as closely as one scale can, in the Kolmogorov–Smirnov sense: 
 d²/c below x and χ²(3)'s, over every x, is the smallest. Not the maximum-likelihood c = mean(d²)/3: d² has a
 heavy tail of throws the model gets wrong, which would set the scale for all; and not a matched median, which
 leaves the 2σ share low where the tail is heavy (Banana and Paige, session 33). The filter runs as trained and
-only its output is scaled (``FilterConfig.cov_scale``, applied in :func:`jaxnae.nae_df.predict_from`), so the
+only its output is scaled (``FilterConfig.cov_scale``, applied in :func:`jaxnae.nae_df.predict_from`; the batch
+predictors pass it to their compiled program as an array, so a file and its calibrated copy share one), so the
 predicted means, and with them every Leading Time and goal error, are unchanged.
 
 The fit uses the file's own training throws (``train_names`` in its metadata), never the validation split it is

@@ -48,7 +48,8 @@ _TRIL = tuple(i.astype(np.int32) for i in np.tril_indices(3))
 
 
 class FilterConfig(NamedTuple):
-    """Fixed (not learned) parts of the filter; static under jit."""
+    """Fixed (not learned) parts of the filter; static under jit (but for ``cov_scale`` in the batch predictors,
+    :func:`jaxnae.predictors.compiled_config`)."""
 
     position_std: float = 1e-3  # m, mocap position noise while observing
     min_accel_std: float = 0.05  # m/s², R_t ⪰ min_accel_std² I
