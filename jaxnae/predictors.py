@@ -218,7 +218,7 @@ def newton(window: int) -> Predictor:
 
 
 def learned(name: str, params, config: ModelConfig) -> Predictor:
-    check_model_config(config)
+    check_model_config(config)  # here, not only when tracing: the program's config no longer carries the scale
     program = compiled_config(config)
     beliefs = None
     if config.model == "nae_df":
