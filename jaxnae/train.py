@@ -683,12 +683,15 @@ def _start(config: Config, init, mconf: predictors.ModelConfig, resume: bool) ->
 
 
 def run(config: Config, resume: bool = False, progress: bool = True, time_limit_s: float = 0.0,
-        target_lt_s: float = 0.0, devices: int = 1, seeds: list | None = None):
+        target_lt_s: float = 0.0, devices: int = 1, seeds: list | None = None, stop_epoch: int = 0):
     """Train to ``config.epochs``, writing into ``config.out``; returns the last epoch's metrics.
 
-    Stops cleanly earlier (``resume`` continues) after ``time_limit_s`` of wall time, or once a validation
-    Leading Time reaches ``target_lt_s``, where these are > 0. ``devices``: data parallel over that many
-    devices (``jaxnae.sharding``; the batch size must divide); checkpoints do not depend on it.
+    Stops cleanly earlier (``resume`` continues) after ``time_limit_s`` of wall time, after epoch
+    ``stop_epoch`` of the ``config.epochs`` schedule, or once a validation Leading Time reaches ``target_lt_s``,
+    where these are > 0. ``stop_epoch`` makes a schedule stretched on resume reproducible: a run stopped there
+    and resumed with a larger ``config.epochs`` goes on from that epoch's learning rate on the longer cosine.
+    ``devices``: data parallel over that many devices (``jaxnae.sharding``; the batch size must divide);
+    checkpoints do not depend on it.
 
     ``seeds``: one run per seed on the same throws, stepped together in one program (``make_train(...,
     stacked=True)``), each in ``OUT/seed<S>`` (``seed_configs``); returns the list of their last rows. A run
@@ -699,6 +702,8 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
     from tqdm import tqdm
 
     check_config(config)
+    if not 0 <= stop_epoch <= config.epochs:
+        raise ValueError(f"stop epoch {stop_epoch}: expected 0 (none) to the {config.epochs} epochs of the schedule")
     configs = seed_configs(config, seeds)
     several = seeds is not None
     if several and (target_lt_s > 0 or devices != 1):
@@ -720,6 +725,8 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
     if len(epochs_done) > 1:
         raise ValueError("--seeds: the runs are at different epochs (" + ", ".join(
             f"{c.out}: {int(s.epoch)}" for c, s in zip(configs, states)) + "); resume each alone to the same epoch")
+    if 0 < stop_epoch <= epochs_done[0]:
+        raise ValueError(f"stop epoch {stop_epoch}: the run is already at epoch {epochs_done[0]}")
     for c, (_, _, resumed) in zip(configs, started):
         os.makedirs(c.out, exist_ok=True)
         atomic.write_json(os.path.join(c.out, "config.json"), c._asdict())
@@ -759,6 +766,9 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
         if time_limit_s > 0 and time.perf_counter() - began > time_limit_s:
             print(f"time limit reached at epoch {int(states[live[0]].epoch)}; continue with --resume",
                   file=sys.stderr)
+            break
+        if 0 < stop_epoch == int(states[live[0]].epoch):
+            print(f"stopped at epoch {stop_epoch} (--stop-epoch); continue with --resume", file=sys.stderr)
             break
         start = time.perf_counter()
         if several:  # every run, the stopped ones too (held at their last good state, their results dropped):
@@ -816,6 +826,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="data parallel over this many devices (jaxnae.sharding; the batch size must divide)")
     p.add_argument("--time-limit", type=float, default=0.0,
                    help="seconds of training after which to stop cleanly (resume later with --resume); 0: none")
+    p.add_argument("--stop-epoch", type=int, default=0,
+                   help="stop cleanly after this epoch of the --epochs schedule (resume later with --resume, perhaps "
+                        "with a larger --epochs, which stretches the schedule from there); 0: none")
     p.add_argument("--seeds", type=_seed_list, default=None,
                    help="comma-separated seeds, e.g. 3,4,5: one run per seed (in place of --seed) on the same "
                         "throws, stepped together in one program (vmapped), each written to OUT/seed<S>")
@@ -853,7 +866,7 @@ def main(argv=None) -> int:
         return 2
     try:
         rows = run(config, resume=args.resume, progress=not args.no_progress, time_limit_s=args.time_limit,
-                   devices=args.devices, seeds=args.seeds)
+                   devices=args.devices, seeds=args.seeds, stop_epoch=args.stop_epoch)
     except (data.DataError, FloatingPointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -560,13 +560,21 @@ class _Clock:
         return self.now
 
 
-def test_seeds_stopped_by_the_time_limit_resume_to_the_uninterrupted_runs(synthetic_root, tmp_path, monkeypatch):
+def test_seeds_stopped_by_the_time_limit_or_stop_epoch_resume_to_the_uninterrupted_runs(synthetic_root, tmp_path, monkeypatch):
     ref = train.run(_seed_config(synthetic_root, tmp_path / "ref"), progress=False, seeds=[1, 2])
     out = tmp_path / "cut"
     with monkeypatch.context() as m:
         m.setattr(train, "time", _Clock())
         train.run(_seed_config(synthetic_root, out), progress=False, seeds=[1, 2], time_limit_s=2.5)
     assert [checkpoint.read_meta(str(out / f"seed{s}" / "last.npz"))["epoch"] for s in (1, 2)] == [1, 1]
+    # --stop-epoch: a clean stop after that epoch of the schedule, whatever the clock
+    train.run(_seed_config(synthetic_root, out), progress=False, seeds=[1, 2], resume=True, stop_epoch=2)
+    assert [checkpoint.read_meta(str(out / f"seed{s}" / "last.npz"))["epoch"] for s in (1, 2)] == [2, 2]
+    assert len((out / "seed1" / "metrics.jsonl").read_text().splitlines()) == 2
+    with pytest.raises(ValueError, match="stop epoch 2: the run is already at epoch 2"):
+        train.run(_seed_config(synthetic_root, out), progress=False, seeds=[1, 2], resume=True, stop_epoch=2)
+    with pytest.raises(ValueError, match="stop epoch 4: expected 0 .none. to the 3 epochs"):
+        train.run(_seed_config(synthetic_root, out), progress=False, seeds=[1, 2], resume=True, stop_epoch=4)
     rows = train.run(_seed_config(synthetic_root, out), progress=False, seeds=[1, 2], resume=True)
     assert [r["epoch"] for r in rows] == [3, 3] and [r["loss"] for r in rows] == [r["loss"] for r in ref]
     for s in (1, 2):
@@ -616,6 +624,10 @@ def test_seeds_flag_writes_a_folder_per_seed_and_refuses_what_it_cannot_run(synt
         with pytest.raises(SystemExit):
             train.main(["--data", synthetic_root, "--out", str(tmp_path / "no"), "--seeds", bad])
         assert message in capsys.readouterr().err
+    code = train.main(["--data", synthetic_root, "--object", "Banana", "--out", str(tmp_path / "stop"),
+                       "--epochs", "1", "--stop-epoch", "5"])  # the flag reaches run(), refused before anything is written
+    assert code == 1 and "stop epoch 5: expected 0 (none) to the 1 epochs" in capsys.readouterr().err
+    assert not (tmp_path / "stop").exists()
     with pytest.raises(ValueError, match="needs --data"):
         train.run(train.Config(out=str(tmp_path / "no")), seeds=[1, 2])
     with pytest.raises(ValueError, match="one device without a target"):
