@@ -188,7 +188,8 @@ def nae_df_trajectory(params: nae_df.NAEDFParams, config: ModelConfig, t, positi
 def compiled_config(config: ModelConfig) -> ModelConfig:
     """The part of ``config`` that a batch program is compiled for: NAE ignores the filter's settings, and NAE-DF's
     covariance scale (a calibration, one number) enters the program as an array. Files that differ only in
-    those (the shipped NAE-DF files of Bamboo, Gourd and Green; a file and its calibrated copy) share one compiled program."""
+    those (the shipped NAE-DF files of Bamboo, Gourd and Green; a file and its calibrated copy) share one compiled
+    program."""
     filter_config = nae_df.FilterConfig() if config.model == "nae" else config.filter._replace(cov_scale=1.0)
     return config._replace(filter=filter_config)
 

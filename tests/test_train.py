@@ -560,7 +560,8 @@ class _Clock:
         return self.now
 
 
-def test_seeds_stopped_by_the_time_limit_or_stop_epoch_resume_to_the_uninterrupted_runs(synthetic_root, tmp_path, monkeypatch):
+def test_seeds_stopped_by_the_time_limit_or_stop_epoch_resume_to_the_uninterrupted_runs(synthetic_root, tmp_path,
+                                                                                        monkeypatch):
     ref = train.run(_seed_config(synthetic_root, tmp_path / "ref"), progress=False, seeds=[1, 2])
     out = tmp_path / "cut"
     with monkeypatch.context() as m:
@@ -625,7 +626,7 @@ def test_seeds_flag_writes_a_folder_per_seed_and_refuses_what_it_cannot_run(synt
             train.main(["--data", synthetic_root, "--out", str(tmp_path / "no"), "--seeds", bad])
         assert message in capsys.readouterr().err
     code = train.main(["--data", synthetic_root, "--object", "Banana", "--out", str(tmp_path / "stop"),
-                       "--epochs", "1", "--stop-epoch", "5"])  # the flag reaches run(), refused before anything is written
+                       "--epochs", "1", "--stop-epoch", "5"])  # reaches run(), refused before anything is written
     assert code == 1 and "stop epoch 5: expected 0 (none) to the 1 epochs" in capsys.readouterr().err
     assert not (tmp_path / "stop").exists()
     with pytest.raises(ValueError, match="needs --data"):
