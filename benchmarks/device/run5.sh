@@ -11,6 +11,9 @@
 # of it, so a tar stays under the 16 MiB a returned file may have, and 16 runs (four tars and the nvidia-smi
 # line) under the 8 files and 64 MiB a call returns. To resume, what .gpu carries (data 11 MB, 3.2 MB a last.npz)
 # and the repository must stay under 64 MiB: about 10 runs a call.
+# STOP: the trainer's --stop-epoch (none by default): every run stops cleanly after that epoch of its schedule,
+# so a schedule stretched on resume (a later call with a larger EPOCHS) repeats exactly.
+# EVAL: the trainer's --eval-every (10 by default); it changes which epochs are validated, not the training.
 # UNROLL: the trainer's --unroll (frames per scan iteration; 1 by default). On one H200, 8 ran a Banana epoch
 # 1.8x faster than 1 and compiled 2-3x longer (session 40, benchmarks/results/session40_unroll_gpu/).
 source benchmarks/device/setup.sh
@@ -31,7 +34,7 @@ for r in $RUNS; do
   if [ "$tag" = "$seed" ]; then seeds="--seed $seed"; else seeds="--seeds $seed"; fi
   names="$names $name"
   python3 -m jaxnae.train --data .gpu/data/origin --object $obj --model $model --out $R/$name $extra $resume \
-    --epochs $epochs --eval-every 10 $seeds --no-progress --unroll ${UNROLL:-1} --time-limit ${T:-470} >> $R/$name.log 2>&1 &
+    --epochs $epochs --eval-every ${EVAL:-10} $seeds --no-progress --unroll ${UNROLL:-1} --time-limit ${T:-470} ${STOP:+--stop-epoch $STOP} >> $R/$name.log 2>&1 &
 done
 wait
 date -u
