@@ -107,8 +107,9 @@ def _count(times) -> int:
     return sum(len(r) for r in times) if times and isinstance(times[0], list) else len(times)
 
 
-def jax_rows(model: str, batch: int, device: str, warmup: int, calls: int, budget_s: float,
-             rollout: bool = True, unroll: int = 1) -> list:
+def online_setup(model: str, batch: int, device: str, unroll: int = 1):
+    """What :func:`jax_rows` times: (params, state, jitted step, jitted look-ahead, frames of one throw), the
+    shipped Banana file of ``model`` on ``device``, ``batch`` objects (1: unbatched)."""
     params, mconfig, _ = train.load_params(os.path.join(CHECKPOINTS, model, "Banana.npz"))
     dev = jax.devices(device)[0]
     params = jax.device_put(params, dev)
@@ -128,6 +129,14 @@ def jax_rows(model: str, batch: int, device: str, warmup: int, calls: int, budge
         offsets[:, 1] = 0  # objects thrown side by side
         frames = [online.Frame(np.full(batch, t[i]), p[i] + offsets,
                                None if r[i] is None else np.broadcast_to(r[i], (batch, 3, 3))) for i in range(n)]
+    return params, state, step, roll, frames
+
+
+def jax_rows(model: str, batch: int, device: str, warmup: int, calls: int, budget_s: float,
+             rollout: bool = True, unroll: int = 1) -> list:
+    params, state, step, roll, frames = online_setup(model, batch, device, unroll)
+    n = len(frames)
+    dev = jax.devices(device)[0]
     box = {"state": state}
 
     def call_step(i):  # the throw repeats; its restart is a RESET frame, the same work (the step is branchless)
