@@ -40,8 +40,9 @@ _INSTRUCTION = re.compile(r"^\s+(?:ROOT )?%\S+ = .*? ([a-z][a-z0-9\-]*)\((.*)$")
 
 
 class Loop(NamedTuple):
-    """One ``while`` of a compiled program: its trip count (None: unknown to XLA), the kernels one iteration
-    launches (nested loops times their trips), and those kernels by opcode."""
+    """One ``while`` of a compiled program: its trip count (None: unknown to XLA, and the loop counted as one
+    iteration in a program's total), the kernels one iteration launches (nested loops times their trips), and
+    those kernels by opcode."""
     trip_count: int | None
     kernels_per_iteration: int
     ops: dict
@@ -94,18 +95,15 @@ def count(comps: dict, name: str) -> tuple[collections.Counter, list]:
             loops.append(Loop(trip, sum(inner.values()), dict(sorted(inner.items()))))
             for k, v in inner.items():
                 total[k] += v * (trip or 1)
-        elif opcode == "call":
-            for c in _called(rest, "to_apply"):
+        elif opcode in ("call", "conditional"):  # a conditional's every branch: an upper bound of one run
+            callees = (_called(rest, "to_apply") if opcode == "call" else _called(rest, "branch_computations")
+                       + _called(rest, "true_computation") + _called(rest, "false_computation"))
+            for c in callees:
                 inner, held = count(comps, c)
                 total.update(inner)
                 loops += held
-        elif opcode == "conditional":  # every branch counted: an upper bound of one run
-            for c in _called(rest, "branch_computations") + _called(rest, "true_computation") \
-                    + _called(rest, "false_computation"):
-                inner, held = count(comps, c)
-                total.update(inner)
-                loops += held
-            total["conditional"] += 1
+            if opcode == "conditional":
+                total["conditional"] += 1
         elif opcode not in FREE and not opcode.endswith("-done"):  # an async pair is one kernel: its start
             total[_label(opcode, rest)] += 1
     return total, loops
