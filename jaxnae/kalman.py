@@ -141,3 +141,69 @@ def paper_l4(x: Array, belief: Gaussian, gamma: float) -> Array:
     w, L = _whiten(x, belief)
     det = jnp.prod(jnp.diagonal(L)) ** 2
     return jnp.sum(jnp.square(w)) + gamma * det
+
+
+class _FilterElement(NamedTuple):
+    """One step of a linear-Gaussian filter as an element of an associative scan (Särkkä and García-Fernández,
+    "Temporal parallelization of Bayesian smoothers", 2021): ``x_t | x_{t-1} ~ N(A x_{t-1} + b, C)`` with the
+    step's measurement folded in, and the measurement's information about ``x_{t-1}`` as ``(eta, J)``.
+
+    A, C, J: [n, n]; b, eta: [n].
+    """
+
+    A: Array
+    b: Array
+    C: Array
+    eta: Array
+    J: Array
+
+
+def _element(A: Array, Q: Array, z: Array, H: Array, R: Array) -> _FilterElement:
+    """The element of a step predicted by ``A`` with noise ``Q`` and measured ``z = H x + r``, ``r ~ N(0, R)``."""
+    S = _sym(H @ Q @ H.T + R)
+    L = linalg.cholesky(S)
+    K = linalg.cho_solve(L, H @ Q).T  # Q Hᵀ S⁻¹
+    IKH = jnp.eye(Q.shape[-1], dtype=Q.dtype) - K @ H
+    HA = H @ A
+    return _FilterElement(IKH @ A, K @ z, _sym(IKH @ Q), HA.T @ linalg.cho_solve(L, z),
+                          _sym(HA.T @ linalg.cho_solve(L, HA)))
+
+
+def _combine(first: _FilterElement, then: _FilterElement) -> _FilterElement:
+    """``first`` followed by ``then`` as one element (the scan's associative operator)."""
+    n = first.A.shape[-1]
+    eye = jnp.eye(n, dtype=first.A.dtype)
+    # W = (I + C_1 J_2)⁻¹ (and (I + J_2 C_1)⁻¹ = Wᵀ) by Woodbury with C_1 = L Lᵀ: I - L (I + Lᵀ J_2 L)⁻¹ Lᵀ J_2,
+    # an SPD solve (C_1 is a covariance, J_2 an information matrix), unrolled like every solve here
+    L = linalg.cholesky(first.C)
+    LtJ = L.T @ then.J
+    W = eye - L @ linalg.spd_solve(_sym(eye + LtJ @ L), LtJ)
+    AW = then.A @ W
+    AtWt = first.A.T @ W.T
+    return _FilterElement(AW @ first.A, AW @ (first.b + first.C @ then.eta) + then.b,
+                          _sym(AW @ first.C @ then.A.T + then.C),
+                          AtWt @ (then.eta - then.J @ first.b) + first.eta,
+                          _sym(AtWt @ then.J @ first.A + first.J))
+
+
+@linalg.full_precision
+def parallel_filter(first: Gaussian, A: Array, Q: Array, z: Array, H: Array, R: Array) -> Gaussian:
+    """The beliefs of a filter that, from ``first``, predicts by ``A[t]`` and then fuses ``z[t]``, for every t,
+    computed by ``jax.lax.associative_scan`` in about 2 log2(T) sequential stages instead of T.
+
+    The same beliefs as a ``lax.scan`` of :func:`predict` then :func:`update` up to rounding: the covariance
+    comes from the scan's combination, not Joseph's form, and is symmetrised. For a device where a step's
+    kernel launches, not its arithmetic, bound a long sequential filter.
+
+    first: mean [n], cov [n, n] (the belief before step 0). A: [T, n, n]. Q: [n, n] process noise of every
+    step. z: [T, k] measurements. H: [k, n]. R: [T, k, k] SPD. Returns mean [T, n], cov [T, n, n].
+    """
+    H = jnp.asarray(H, A.dtype)
+    elements = jax.vmap(_element, in_axes=(0, None, 0, None, 0))(A, Q, z, H, R)
+    prior = predict(first, A[0], Q)  # step 0 conditions on the known belief instead of on x_{-1}
+    posterior, _ = update(prior, z[0], H, R[0])
+    zero = jnp.zeros_like(first.cov)
+    start = _FilterElement(zero, posterior.mean, posterior.cov, jnp.zeros_like(first.mean), zero)
+    elements = jax.tree.map(lambda e, s: e.at[0].set(s), elements, start)
+    out = jax.lax.associative_scan(jax.vmap(_combine), elements)
+    return Gaussian(out.b, out.C)

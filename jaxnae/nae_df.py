@@ -155,7 +155,7 @@ def filter_observed(params: NAEDFParams, config: FilterConfig, states, positions
 
 
 def predict_from(params: NAEDFParams, config: FilterConfig, filtered: kalman.Gaussian, forced: nae.Rollout, k, dts,
-                 steps: int | None = None, unroll: int = 1) -> kalman.Gaussian:
+                 steps: int | None = None, unroll: int = 1, parallel: bool = False) -> kalman.Gaussian:
     """Beliefs for frames k+1, k+2, … after observing frames 0..k (NAE free running, acceleration fused only).
 
     filtered: :func:`filter_observed`'s beliefs (row k is used; with ``config.nae_start`` its covariance and
@@ -163,7 +163,9 @@ def predict_from(params: NAEDFParams, config: FilterConfig, filtered: kalman.Gau
     i + 1, clamped past its end); ``steps`` rows, default N - 1. Returns mean [steps, 9], cov [steps, 9, 9];
     row j is frame k + 1 + j. The covariance is scaled by ``config.cov_scale`` on the way out, after the filter,
     so the mean is the same for every scale. ``unroll``: steps per iteration of both scans (NAE's and the
-    filter's), as for :func:`jaxnae.nae.free_run`.
+    filter's), as for :func:`jaxnae.nae.free_run`. ``parallel``: the filter's steps as one associative scan
+    (:func:`jaxnae.kalman.parallel_filter`: the same beliefs to rounding, about 2 log2(steps) sequential stages
+    instead of ``steps``, for a GPU where the look-ahead is launch-bound); NAE's rollout stays sequential.
     """
     n = dts.shape[0]
     steps = n - 1 if steps is None else steps
@@ -179,5 +181,11 @@ def predict_from(params: NAEDFParams, config: FilterConfig, filtered: kalman.Gau
     start = jax.tree.map(lambda x: x[k], filtered)
     if config.nae_start:
         start = start._replace(mean=start.mean.at[:6].set(forced.start[k, :6]))
-    _, beliefs = jax.lax.scan(body, start, (step_dts, run.state[lead:, 6:9], run.hidden[lead:]), unroll=unroll)
+    accelerations, hiddens = run.state[lead:, 6:9], run.hidden[lead:]
+    if parallel:
+        beliefs = kalman.parallel_filter(
+            start, jax.vmap(kalman.constant_acceleration_transition)(step_dts), process_noise(params, config),
+            accelerations, _ACC, jax.vmap(lambda h: measurement_noise(params, config, h))(hiddens))
+    else:
+        _, beliefs = jax.lax.scan(body, start, (step_dts, accelerations, hiddens), unroll=unroll)
     return beliefs._replace(cov=beliefs.cov * config.cov_scale)

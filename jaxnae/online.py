@@ -100,6 +100,7 @@ class OnlineConfig:
     max_rejects: int = 3  # this many implausible jumps in a row start a new throw
     max_rotation_step: float = data.MAX_ROTATION_STEP  # rad from the last kept orientation: more is a mocap flip
     max_orientation_hold: int = data.MAX_ORIENTATION_HOLD  # frames in a row a flip is held before it is taken
+    parallel_filter: bool = False  # NAE-DF: the look-ahead's filter as an associative scan (nae_df.predict_from)
 
 
 class Frame(NamedTuple):
@@ -237,7 +238,8 @@ def predict(params, state: OnlineState, flags=None) -> Output:
         now, now_cov = state.causal, None
     else:
         belief = jax.tree.map(lambda x: x[None], state.belief)
-        mean, cov = nae_df.predict_from(params, cfg.model.filter, belief, forced, 0, dts, h, cfg.unroll)
+        mean, cov = nae_df.predict_from(params, cfg.model.filter, belief, forced, 0, dts, h, cfg.unroll,
+                                        cfg.parallel_filter)
         now, now_cov = state.belief
     t_now = state.t[-1]
     times = t_now + cfg.dt * jnp.arange(1, h + 1, dtype=dtype)

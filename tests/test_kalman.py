@@ -290,6 +290,7 @@ def test_filter_products_run_at_full_precision_and_the_network_at_the_default():
     pinned = [(kalman.predict, (belief, A, Q)), (kalman.update, (belief, z, C, R)),
               (kalman.gaussian_nll, (x, belief)), (kalman.mahalanobis_sq, (x, belief)),
               (linalg.cho_solve, (linalg.cholesky(P), x)),
+              (kalman.parallel_filter, (belief, jnp.stack([A] * 3), Q, jnp.stack([z] * 3), C, jnp.stack([R] * 3))),
               (lambda h: nae_df.measurement_noise(head, nae_df.FilterConfig(), h), (f32(rng.normal(size=8)),))]
     for fn, args in pinned:
         found = _dot_precisions(fn, *args)
@@ -300,3 +301,57 @@ def test_filter_products_run_at_full_precision_and_the_network_at_the_default():
     cell = lstm.init_cell(jax.random.PRNGKey(0), 4, 8)
     found = _dot_precisions(lstm.cell, cell, f32(np.zeros(8)), f32(np.zeros(8)), f32(np.zeros(4)))
     assert found == ["[DEFAULT, DEFAULT]"]
+
+
+@pytest.mark.parametrize("c_kind,steps", [("accel", 37), ("random2", 16), ("position", 1)])
+def test_parallel_filter_matches_textbook_kf_step_by_step(c_kind, steps):
+    """The associative-scan filter against the textbook filter run frame by frame in float64 numpy: varying
+    steps, a measurement noise per step; an odd count, a power of two and a single step."""
+    rng = np.random.default_rng(steps)
+    C = C_KINDS[c_kind](rng)
+    k = C.shape[0]
+    dts = rng.uniform(1e-3, 0.05, steps)
+    A = np.stack([paper_A(dt) for dt in dts])
+    Q = random_spd(rng, N, 0.01)
+    R = np.stack([random_spd(rng, k, 0.5) for _ in range(steps)])
+    z = rng.normal(size=(steps, k)) * 3
+    m, P = rng.normal(size=N) * np.repeat([2.0, 5.0, 10.0], 3), random_spd(rng, N)
+    out = jax.jit(kalman.parallel_filter)(Gaussian(jnp.asarray(m), jnp.asarray(P)), jnp.asarray(A), jnp.asarray(Q),
+                                          jnp.asarray(z), jnp.asarray(C), jnp.asarray(R))
+    means, covs = [], []
+    for t in range(steps):
+        m, P = np_predict(m, P, A[t], Q)
+        m, P, _, _ = np_update(m, P, z[t], C, R[t])
+        means.append(m)
+        covs.append(P)
+    np.testing.assert_allclose(out.mean, np.stack(means), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(out.cov, np.stack(covs), rtol=1e-8, atol=1e-11)
+    assert np.array_equal(np.asarray(out.cov), np.swapaxes(np.asarray(out.cov), 1, 2))
+
+
+def test_parallel_filter_in_float32_stays_near_the_float64_filter():
+    """120 steps of NAE-DF's look-ahead shape (constant-acceleration A at 120 Hz, acceleration measured, small
+    process noise) in float32: within float32 rounding of the float64 filter, covariance positive definite."""
+    rng = np.random.default_rng(5)
+    steps = 120
+    A = np.stack([paper_A(1 / 120)] * steps)
+    Q = np.diag(np.repeat([1e-8, 1e-5, 1.0], 3))
+    R = np.stack([random_spd(rng, 3, 0.3) for _ in range(steps)])
+    z = rng.normal(size=(steps, 3)) + np.array([0.0, -9.81, 0.0])
+    m, P = rng.normal(size=N), np.diag(np.repeat([1e-6, 1e-3, 1.0], 3))
+    f32 = lambda a: jnp.asarray(a, jnp.float32)
+    out = jax.jit(kalman.parallel_filter)(Gaussian(f32(m), f32(P)), f32(A), f32(Q), f32(z), f32(C_accel()), f32(R))
+    means, covs = [], []
+    for t in range(steps):
+        m, P = np_predict(m, P, A[t], Q)
+        m, P, _, _ = np_update(m, P, z[t], C_accel(), R[t])
+        means.append(m)
+        covs.append(P)
+    ref_mean, ref_cov = np.stack(means), np.stack(covs)
+    assert out.mean.dtype == jnp.float32
+    np.testing.assert_allclose(out.mean, ref_mean, rtol=1e-4, atol=1e-4)
+    scale = np.sqrt(np.einsum("tii->ti", ref_cov))  # correlations: entries span ten orders of magnitude
+    np.testing.assert_allclose(np.asarray(out.cov) / (scale[:, :, None] * scale[:, None, :]),
+                               ref_cov / (scale[:, :, None] * scale[:, None, :]), atol=1e-3)
+    np.testing.assert_allclose(np.einsum("tii->ti", np.asarray(out.cov)), scale**2, rtol=1e-3)
+    assert np.linalg.eigvalsh(np.asarray(out.cov, np.float64)).min() > 0

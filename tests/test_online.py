@@ -101,6 +101,25 @@ def test_unrolled_look_ahead_equals_the_rolled_one_float64(kind):
             np.testing.assert_allclose(outs[3].cov, outs[1].cov, rtol=1e-12, atol=1e-15)
 
 
+def test_parallel_filter_look_ahead_equals_the_sequential_one_float64():
+    """``OnlineConfig.parallel_filter`` runs NAE-DF's look-ahead filter as an associative scan (a GPU latency
+    lever): the same means and covariances as the sequential filter, and the filter's scan is gone from the
+    look-ahead (NAE's own remains)."""
+    with jax.enable_x64(True):
+        params, config = _small_model("nae_df", start_window=8)
+        t, p = (jnp.asarray(a) for a in _throw())
+        outs, scans = {}, {}
+        for parallel in (False, True):
+            cfg = online.OnlineConfig(model=config, horizon=12, parallel_filter=parallel)
+            state, outs[parallel] = jax.jit(online.run_stream)(params, online.init(params, cfg), online.Frame(t, p))
+            jaxpr = jax.make_jaxpr(online.predict)(params, state).jaxpr
+            scans[parallel] = len([e for e in jaxpr_eqns(jaxpr) if e.primitive.name == "scan"])
+        assert scans == {False: 2, True: 1}
+        np.testing.assert_allclose(outs[True].mean, outs[False].mean, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(outs[True].cov, outs[False].cov, rtol=1e-8, atol=1e-14)
+        assert np.abs(np.asarray(outs[False].cov)).max() > 1e-3  # a covariance to compare, not zeros
+
+
 # ---- the shipped NAE-DF checkpoint, float32, one compiled step reused by the tests below ----
 
 
