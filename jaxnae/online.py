@@ -100,7 +100,10 @@ class OnlineConfig:
     max_rejects: int = 3  # this many implausible jumps in a row start a new throw
     max_rotation_step: float = data.MAX_ROTATION_STEP  # rad from the last kept orientation: more is a mocap flip
     max_orientation_hold: int = data.MAX_ORIENTATION_HOLD  # frames in a row a flip is held before it is taken
-    parallel_filter: bool = False  # NAE-DF: the look-ahead's filter as an associative scan (nae_df.predict_from)
+    # NAE-DF: the look-ahead's filter as an associative scan (nae_df.predict_from). Faster for one stream on a
+    # GPU (H200: look-ahead 6.6 -> 4.0 ms), slower on a CPU and for 4,096 vmapped streams on a GPU (15.8 -> 34.5 ms):
+    # benchmarks/results/session49_parallel_filter_gpu/.
+    parallel_filter: bool = False
 
 
 class Frame(NamedTuple):
