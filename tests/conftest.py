@@ -15,6 +15,12 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _OWN_COMPILATION_CACHE = tempfile.mkdtemp(prefix="jaxnae-tests-xla-")
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _OWN_COMPILATION_CACHE
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+# LLVM's expensive optimisation passes off for the test run (and the CLI subprocesses it starts): most of the
+# suite's time is compiling, these passes a fifth of it, and the tests' programs are small and run briefly; what
+# the programs compute is the same. A setting of the flag already in XLA_FLAGS wins.
+_FAST_COMPILE = "--xla_llvm_disable_expensive_passes"
+if _FAST_COMPILE not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FAST_COMPILE}=true".strip()
 # two workers on one GPU must not each take most of its memory
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
