@@ -107,16 +107,14 @@ def _count(times) -> int:
     return sum(len(r) for r in times) if times and isinstance(times[0], list) else len(times)
 
 
-def online_setup(model: str, batch: int, device: str, unroll: int = 1, parallel_filter: bool = False,
-                 fused: bool = False):
+def online_setup(model: str, batch: int, device: str, unroll: int = 1, parallel_filter: bool = False):
     """What :func:`jax_rows` times: (params, state, jitted step, jitted look-ahead, frames of one throw), the
-    shipped Banana file of ``model`` on ``device``, ``batch`` objects (1: unbatched); ``unroll``,
-    ``parallel_filter`` and ``fused`` (``fused_look_ahead``) as in :class:`jaxnae.online.OnlineConfig`."""
+    shipped Banana file of ``model`` on ``device``, ``batch`` objects (1: unbatched); ``unroll`` and
+    ``parallel_filter`` as in :class:`jaxnae.online.OnlineConfig`."""
     params, mconfig, _ = train.load_params(os.path.join(CHECKPOINTS, model, "Banana.npz"))
     dev = jax.devices(device)[0]
     params = jax.device_put(params, dev)
-    cfg = online.OnlineConfig(model=mconfig, horizon=HORIZON, unroll=unroll, parallel_filter=parallel_filter,
-                              fused_look_ahead=fused)
+    cfg = online.OnlineConfig(model=mconfig, horizon=HORIZON, unroll=unroll, parallel_filter=parallel_filter)
     t, p = throw()
     n = len(t)
     r = tumbling(n) if mconfig.orientation_input else [None] * n

@@ -7,9 +7,9 @@ cuBLAS GEMMs, copies, dynamic slices, the start of an async pair; not parameters
 an async pair's ``*-done``), nests them by trip count, and times the same compiled look-ahead, so a row reads
 "k kernels a step, t µs a step, t/k µs a kernel".
 
-Rows (``OUT.json["rows"]``), one per model, batch, unroll, filter kind, fused or not and part (``rollout``:
+Rows (``OUT.json["rows"]``), one per model, batch, unroll, filter kind and part (``rollout``:
 :func:`jaxnae.online.predict` alone; ``step``: :func:`jaxnae.online.step`): ``{"model", "device", "batch",
-"part", "unroll", "parallel_filter", "fused", "loops": [{"trip_count", "kernels_per_iteration", "ops"}...], "kernels",
+"part", "unroll", "parallel_filter", "loops": [{"trip_count", "kernels_per_iteration", "ops"}...], "kernels",
 "p50_ms", "us_per_kernel"}``; ``loops`` are the program's outermost loops, ``ops`` the opcodes
 (``fusion:<kind>``, ``custom-call:<target>``) counted in one iteration with nested loops included, ``kernels``
 the whole program's count (every loop's iterations). The set up and the timing are :mod:`benchmarks.latency`'s
@@ -118,8 +118,8 @@ def analyse(compiled) -> tuple[int, list]:
 
 
 def rows_for(model: str, batch: int, device: str, unroll: int, warmup: int, calls: int, budget_s: float,
-             parallel_filter: bool = False, fused: bool = False) -> list:
-    params, state, step, roll, frames = latency.online_setup(model, batch, device, unroll, parallel_filter, fused)
+             parallel_filter: bool = False) -> list:
+    params, state, step, roll, frames = latency.online_setup(model, batch, device, unroll, parallel_filter)
     dev = jax.devices(device)[0]
     out = []
     with jax.default_device(dev):
@@ -129,22 +129,21 @@ def rows_for(model: str, batch: int, device: str, unroll: int, warmup: int, call
             times = latency.time_calls(lambda i: jax.block_until_ready(compiled(*args)), warmup, calls, budget_s)
             p50 = latency.percentiles(times)["p50_ms"]
             out.append({"model": model, "device": device, "batch": batch, "part": part, "unroll": unroll,
-                        "parallel_filter": parallel_filter, "fused": fused, "loops": [lp._asdict() for lp in loops], "kernels": kernels, "p50_ms": p50,
+                        "parallel_filter": parallel_filter, "loops": [lp._asdict() for lp in loops], "kernels": kernels, "p50_ms": p50,
                         "us_per_kernel": 1e3 * p50 / kernels if kernels else None})
     return out
 
 
 def markdown(result: dict) -> str:
     lines = [f"# Kernels of the online look-ahead ({result['meta']['date']}, {result['meta']['machine']})", "",
-             "| model | batch | part | unroll | parallel filter | fused | loop trips × kernels a trip | kernels "
-             "| p50 (ms) | µs a kernel |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| model | batch | part | unroll | parallel filter | loop trips × kernels a trip | kernels | p50 (ms) "
+             "| µs a kernel |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         loops = ", ".join(f"{lp['trip_count']} × {lp['kernels_per_iteration']}" for lp in r["loops"]) or "–"
         per = f"{r['us_per_kernel']:.2f}" if r["us_per_kernel"] is not None else "–"
         par = "yes" if r.get("parallel_filter") else "no"
-        fused = "yes" if r.get("fused") else "no"
-        lines.append(f"| {r['model']} | {r['batch']} | {r['part']} | {r['unroll']} | {par} | {fused} | {loops} | "
+        lines.append(f"| {r['model']} | {r['batch']} | {r['part']} | {r['unroll']} | {par} | {loops} | "
                      f"{r['kernels']} | {r['p50_ms']:.3f} | {per} |")
     return "\n".join(lines) + "\n"
 
@@ -159,16 +158,12 @@ def main(argv=None) -> int:
     ap.add_argument("--parallel-filter", default="0",
                     help="comma list of 0/1: NAE-DF's look-ahead filter sequential (0) or an associative scan (1; "
                          "online.OnlineConfig.parallel_filter); NAE rows ignore it")
-    ap.add_argument("--fused", default="0",
-                    help="comma list of 0/1: NAE's look-ahead as a scan (0) or one GPU kernel (1; "
-                         "online.OnlineConfig.fused_look_ahead)")
     ap.add_argument("--calls", type=int, default=200)
     ap.add_argument("--warmup", type=int, default=10)
     ap.add_argument("--budget", type=float, default=5.0, help="seconds of timing per row at most")
     args = ap.parse_args(argv)
     device = args.device if args.device != "auto" else ("gpu" if jax.default_backend() == "gpu" else "cpu")
     parallels = [bool(int(v)) for v in args.parallel_filter.split(",")]
-    fuseds = [bool(int(v)) for v in args.fused.split(",")]
     meta = {"date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
             "command": "python -m benchmarks.loop_kernels " + " ".join(argv if argv is not None else sys.argv[1:]),
             "machine": platform.node() + (f", {jax.devices('gpu')[0].device_kind}" if device == "gpu" else ", CPU"),
@@ -178,12 +173,10 @@ def main(argv=None) -> int:
         for model in args.models:
             for unroll in (int(u) for u in args.unroll.split(",")):
                 for parallel in parallels if model == "nae_df" else [False]:
-                    for fused in fuseds:
-                        rows += rows_for(model, batch, device, unroll, args.warmup, args.calls, args.budget,
-                                         parallel, fused)
-                        print(json.dumps(rows[-2:]), flush=True)
-                        atomic.write_json_and_table(args.json, {"rows": rows, "meta": meta, "complete": False},
-                                                    markdown)
+                    rows += rows_for(model, batch, device, unroll, args.warmup, args.calls, args.budget, parallel)
+                    print(json.dumps(rows[-2:]), flush=True)
+                    atomic.write_json_and_table(args.json, {"rows": rows, "meta": meta, "complete": False},
+                                                markdown)
     result = {"rows": rows, "meta": meta, "complete": True}
     atomic.write_json_and_table(args.json, result, markdown)
     print(markdown(result))

@@ -1,17 +1,21 @@
 """NAE's free run (the look-ahead) as one GPU kernel: all of its steps for a block of throws in one program.
 
 :func:`jaxnae.nae.free_run` is a ``lax.scan`` whose every step (the LSTM's layers, the decoder's acceleration,
-the constant-acceleration physics step) is 11–13 XLA kernels; on a GPU those launches, not the arithmetic, bound
-the look-ahead (README, "Online prediction", the latency goal). Here a Pallas (Triton) program takes
-``block_rows`` throws through all ``H`` steps without leaving the kernel: the LSTM state and the physics state
-stay in registers, the weights are read from the GPU's L2 cache each step, and only the predicted states (and,
-if asked, the top-layer outputs) are written out. The same computation as :func:`jaxnae.nae.free_run` step for
-step, to float32 rounding (tested in Pallas's interpreter on the CPU, where it runs interpreted and slowly: it is
-for GPUs).
+the constant-acceleration physics step) is 11–13 XLA kernels; on a GPU those launches bound the look-ahead
+(README, "Online prediction", the latency goal). Here a Pallas (Triton) program takes ``block_rows`` throws
+through all ``H`` steps without leaving the kernel: the LSTM and physics state stay in registers, the weights
+are read from the GPU's caches each step, and only the predicted states (and, if asked, the top-layer outputs)
+are written out. The same computation as :func:`jaxnae.nae.free_run` step for step, to float32 rounding (tested
+in Pallas's interpreter on the CPU, where it runs interpreted and slowly).
 
-Shapes: the batch is explicit, ``[B, ...]`` (a vmap of the single-throw :func:`free_run` calls the batch kernel
-once: ``jax.custom_batching.custom_vmap``). The LSTM width must be a power of two of at least 16 (Triton's block
-shapes); the 9-d state travels as three 16-wide rows (p, v, a; columns past 3 are zero).
+Measured, it loses: on one H100 21.8 ms for one throw against the scan's 2.8 ms, 23.0 against 9.6 ms for 4,096
+(``benchmarks/results/session51_fused_free_run_gpu/``), since every program streams all the weights every step.
+Nothing in jaxnae calls it; it is kept as the tested starting point and benchmark
+(``python -m benchmarks.free_run_kernel``) for a design that splits the weights over the GPU.
+
+Shapes: the batch is explicit, ``[B, ...]``; :func:`single` is the single-throw form, whose vmap calls the
+batch kernel once (``jax.custom_batching.custom_vmap``). The LSTM width must be a power of two of at least 16
+(Triton's block shapes); p, v and a travel as 16-wide rows (columns past 3 are zero).
 """
 
 from __future__ import annotations

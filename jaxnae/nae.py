@@ -158,23 +158,14 @@ def estimated_accelerations(states, acceleration):
     return jnp.concatenate([states[:1, 6:9], acceleration[:-1]])
 
 
-def free_run(params: NAEParams, carry: lstm.LSTMCarry, hidden, state, dts, unroll: int = 1,
-             fused: bool = False) -> Rollout:
+def free_run(params: NAEParams, carry: lstm.LSTMCarry, hidden, state, dts, unroll: int = 1) -> Rollout:
     """Continue without given states: each step feeds the previous output embedding.
 
     carry, hidden: the LSTM state and output after the last step. state: [9] the last predicted state
     (the next frame's, SI). dts: [H] time steps to take. Row j predicts the state ``j + 1`` steps after
     ``state``. ``unroll``: steps per iteration of the ``lax.scan``: the same result, fewer loop iterations
     (what that saves on a GPU: ``benchmarks.latency --unroll``, ``benchmarks.train_throughput --unroll``).
-    ``fused``: every step in one GPU kernel (:mod:`jaxnae.fused_free_run`; the same result to float32
-    rounding, no gradient; interpreted, slowly, off a GPU); ``unroll`` then does nothing.
     """
-    if fused:
-        from jaxnae import fused_free_run  # Pallas: imported only by the runs that ask for it
-
-        states, hiddens = fused_free_run.single(True)(params, carry, hidden, state, dts)
-        return Rollout(states, hiddens)
-
     def body(c, dt):
         carry, hidden, state = c
         carry, hidden, next_state = _step(params, carry, hidden, state, dt)
@@ -189,19 +180,18 @@ def take(rollout: Rollout, k) -> Rollout:
     return jax.tree.map(lambda x: x[k], rollout)
 
 
-def rollout_from(params: NAEParams, forced: Rollout, k, dts, steps: int | None = None, unroll: int = 1,
-                 fused: bool = False) -> Rollout:
+def rollout_from(params: NAEParams, forced: Rollout, k, dts, steps: int | None = None, unroll: int = 1) -> Rollout:
     """Predictions after observing frames 0..k: row j predicts frame k + 1 + j, for ``steps`` rows.
 
     forced: the teacher-forced rollout of the throw. dts: [N] as for ``teacher_forced`` (dts[i] is the step
-    from frame i to i + 1), clamped to its last entry past its end; ``steps`` defaults to N - 1; ``unroll`` and
-    ``fused`` as for :func:`free_run`.
+    from frame i to i + 1), clamped to its last entry past its end; ``steps`` defaults to N - 1; ``unroll`` as
+    for :func:`free_run`.
     """
     n = dts.shape[0]
     steps = n - 1 if steps is None else steps
     later = jnp.take(dts, jnp.clip(k + 1 + jnp.arange(steps - 1), 0, n - 1))
     first = take(forced, k)
-    rest = free_run(params, first.carry, first.hidden, first.state, later, unroll, fused)
+    rest = free_run(params, first.carry, first.hidden, first.state, later, unroll)
     return jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first._replace(carry=None, start=None), rest)
 
 

@@ -155,8 +155,7 @@ def filter_observed(params: NAEDFParams, config: FilterConfig, states, positions
 
 
 def predict_from(params: NAEDFParams, config: FilterConfig, filtered: kalman.Gaussian, forced: nae.Rollout, k, dts,
-                 steps: int | None = None, unroll: int = 1, parallel: bool = False,
-                 fused: bool = False) -> kalman.Gaussian:
+                 steps: int | None = None, unroll: int = 1, parallel: bool = False) -> kalman.Gaussian:
     """Beliefs for frames k+1, k+2, … after observing frames 0..k (NAE free running, acceleration fused only).
 
     filtered: :func:`filter_observed`'s beliefs (row k is used; with ``config.nae_start`` its covariance and
@@ -166,14 +165,13 @@ def predict_from(params: NAEDFParams, config: FilterConfig, filtered: kalman.Gau
     so the mean is the same for every scale. ``unroll``: steps per iteration of both scans (NAE's and the
     filter's), as for :func:`jaxnae.nae.free_run`. ``parallel``: the filter's steps as one associative scan
     (:func:`jaxnae.kalman.parallel_filter`: the same beliefs to rounding, about 2 log2(steps) sequential stages
-    instead of ``steps``, for a GPU where the look-ahead is launch-bound). ``fused``: NAE's rollout in one GPU
-    kernel (:func:`jaxnae.nae.free_run`); the filter's steps are not in it.
+    instead of ``steps``, for a GPU where the look-ahead is launch-bound); NAE's rollout stays sequential.
     """
     n = dts.shape[0]
     steps = n - 1 if steps is None else steps
     lead = _lead(config)
     step_dts = jnp.take(dts, jnp.clip(k + jnp.arange(steps), 0, n - 1))  # dt into frame k+1+j
-    run = nae.rollout_from(params.nae, forced, k, dts, steps + lead, unroll, fused)  # row j: NAE's step from frame k + j
+    run = nae.rollout_from(params.nae, forced, k, dts, steps + lead, unroll)  # row j: NAE's step from frame k + j
 
     def body(belief, inputs):
         dt, acc, hidden = inputs

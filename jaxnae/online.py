@@ -104,9 +104,6 @@ class OnlineConfig:
     # GPU (H200: look-ahead 6.6 -> 4.0 ms), slower on a CPU and for 4,096 vmapped streams on a GPU (15.8 -> 34.5 ms):
     # benchmarks/results/session49_parallel_filter_gpu/.
     parallel_filter: bool = False
-    # NAE's look-ahead in one GPU kernel (jaxnae.fused_free_run: the same predictions to float32 rounding);
-    # off a GPU it runs interpreted, slowly. For NAE-DF only NAE's part is fused, not the filter's loop.
-    fused_look_ahead: bool = False
 
 
 class Frame(NamedTuple):
@@ -240,12 +237,12 @@ def predict(params, state: OnlineState, flags=None) -> Output:
     dts = jnp.full((1,), cfg.dt, dtype)
     forced = jax.tree.map(lambda x: x[None], state.forced)
     if state.belief is None:
-        mean, cov = nae.rollout_from(params, forced, 0, dts, h, cfg.unroll, cfg.fused_look_ahead).state, None
+        mean, cov = nae.rollout_from(params, forced, 0, dts, h, cfg.unroll).state, None
         now, now_cov = state.causal, None
     else:
         belief = jax.tree.map(lambda x: x[None], state.belief)
         mean, cov = nae_df.predict_from(params, cfg.model.filter, belief, forced, 0, dts, h, cfg.unroll,
-                                        cfg.parallel_filter, cfg.fused_look_ahead)
+                                        cfg.parallel_filter)
         now, now_cov = state.belief
     t_now = state.t[-1]
     times = t_now + cfg.dt * jnp.arange(1, h + 1, dtype=dtype)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from conftest import jaxpr_eqns
-from jaxnae import fused_free_run, lstm, nae, online
-from test_online import _small_model, _throw
+from jaxnae import fused_free_run, lstm, nae
+from test_online import _small_model
 
 
 def _random_start(key, batch: int, width: int, layers: int):
@@ -46,40 +46,28 @@ def test_batch_kernel_equals_the_scan(width, layers, batch, block):
 
 
 def test_vmapped_single_throw_calls_one_kernel_and_refuses_bad_widths():
-    """``nae.free_run(fused=True)`` vmapped over throws is one pallas_call for the batch, with the scan's
-    result; an unbatched argument is shared; a width Triton cannot block is refused by name."""
-    params, config = _small_model("nae", dtype=jnp.float32)
+    """``fused_free_run.single`` vmapped over throws is one pallas_call for the batch, with the scan's result and
+    no loop outside the kernel; alone it is the scan's for one throw; a width Triton cannot block is refused by
+    name."""
+    params, _ = _small_model("nae", dtype=jnp.float32)
     carry, hidden, state, dts = _random_start(jax.random.PRNGKey(3), 6, 16, 2)
-    run = lambda fused: jax.vmap(lambda c, h, s: nae.free_run(params, c, h, s, dts[0], fused=fused))
-    ref, got = run(False)(carry, hidden, state), jax.jit(run(True))(carry, hidden, state)
-    np.testing.assert_allclose(got.state, ref.state, rtol=1e-5, atol=1e-5)
-    np.testing.assert_allclose(got.hidden, ref.hidden, rtol=1e-5, atol=1e-6)
-    jaxpr = jax.make_jaxpr(run(True))(carry, hidden, state).jaxpr
+    one_throw = fused_free_run.single(True)
+    run = jax.vmap(lambda c, h, s: one_throw(params, c, h, s, dts[0]))
+    ref = jax.vmap(lambda c, h, s: nae.free_run(params, c, h, s, dts[0]))(carry, hidden, state)
+    states, hiddens = jax.jit(run)(carry, hidden, state)
+    np.testing.assert_allclose(states, ref.state, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(hiddens, ref.hidden, rtol=1e-5, atol=1e-6)
+    jaxpr = jax.make_jaxpr(run)(carry, hidden, state).jaxpr
     calls = [e for e in jaxpr_eqns(jaxpr) if e.primitive.name == "pallas_call"]
     assert len(calls) == 1 and calls[0].outvars[0].aval.shape[1] == 16  # the 6 throws in one 16-row block
-    outside = [e for e in jaxpr.eqns if e.primitive.name in ("scan", "while")]  # the steps' loop is in the kernel
-    assert not outside
-    one = nae.free_run(params, jax.tree.map(lambda x: x[2], carry), hidden[2], state[2], dts[0], fused=True)
-    np.testing.assert_allclose(one.state, ref.state[2], rtol=1e-5, atol=1e-5)
+    assert not [e for e in jaxpr.eqns if e.primitive.name in ("scan", "while")]  # the steps' loop is in the kernel
+    alone, no_hidden = fused_free_run.single(False)(params, jax.tree.map(lambda x: x[2], carry), hidden[2],
+                                                    state[2], dts[0])
+    assert no_hidden is None
+    np.testing.assert_allclose(alone, ref.state[2], rtol=1e-5, atol=1e-5)
     odd = nae.init(jax.random.PRNGKey(0), params.norm, width=24, num_layers=1)
     with pytest.raises(ValueError, match="width 24 must be a power of two"):
         fused_free_run.free_run_batch(odd, jax.tree.map(lambda x: x[:, :1, :24], carry), hidden[:, :24], state, dts)
-
-
-@pytest.mark.parametrize("kind", ["nae", "nae_df"])
-def test_online_look_ahead_with_the_fused_free_run_equals_the_scan(kind):
-    """``OnlineConfig.fused_look_ahead`` over a stream (uneven stamps, a 12-step look-ahead): the same predicted
-    trajectory (and NAE-DF covariance) as the scan, frame by frame, to float32 rounding."""
-    params, config = _small_model(kind, dtype=jnp.float32, start_window=8)
-    t, p = (jnp.asarray(a, jnp.float32) for a in _throw())
-    outs = {}
-    for fused in (False, True):
-        cfg = online.OnlineConfig(model=config, horizon=12, fused_look_ahead=fused)
-        _, outs[fused] = jax.jit(online.run_stream)(params, online.init(params, cfg), online.Frame(t, p))
-    np.testing.assert_allclose(outs[True].mean, outs[False].mean, rtol=1e-5, atol=2e-5)
-    assert np.abs(np.asarray(outs[False].mean[-1, -1, :3] - outs[False].mean[-1, 0, :3])).max() > 0.05
-    if kind == "nae_df":
-        np.testing.assert_allclose(outs[True].cov, outs[False].cov, rtol=1e-4, atol=1e-9)
 
 
 def test_benchmark_quick_cpu_run_writes_its_contract(tmp_path):

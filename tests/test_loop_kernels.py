@@ -88,9 +88,9 @@ def test_quick_cpu_run_writes_its_contract_and_the_look_ahead_loop_covers_the_ho
     assert [(r["part"], r["unroll"]) for r in result["rows"]] == [("rollout", 1), ("step", 1), ("rollout", 8),
                                                                   ("step", 8)]
     for r in result["rows"]:
-        assert set(r) == {"model", "device", "batch", "part", "unroll", "parallel_filter", "fused", "loops",
-                          "kernels", "p50_ms", "us_per_kernel"}
-        assert r["parallel_filter"] is False and r["fused"] is False  # NAE has no filter; the scan by default
+        assert set(r) == {"model", "device", "batch", "part", "unroll", "parallel_filter", "loops", "kernels",
+                          "p50_ms", "us_per_kernel"}
+        assert r["parallel_filter"] is False  # NAE has no filter
         assert r["p50_ms"] > 0 and r["kernels"] > 0
         # the look-ahead's steps (120, or 119 after the carried first), unroll at a time; the remainder of a
         # division by the unroll runs outside the loop
