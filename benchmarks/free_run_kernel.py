@@ -13,16 +13,14 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import datetime
 import json
-import platform
 import sys
 
 import jax
 import numpy as np
 
 from benchmarks import latency
-from jaxnae import atomic, fused_free_run, nae
+from jaxnae import fused_free_run, nae
 
 
 def start_of_look_ahead(batch: int, device: str):
@@ -97,35 +95,25 @@ def markdown(result: dict) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.free_run_kernel", description=__doc__.split("\n")[0])
-    ap.add_argument("--json", required=True, help="output file (a markdown table is written next to it, .md)")
-    ap.add_argument("--device", choices=("auto", "cpu", "gpu"), default="auto")
+    latency.add_timing_arguments(ap, budget_s=3.0)
     ap.add_argument("--batches", default="4096,1", help="comma list of throws per call")
     ap.add_argument("--steps", type=int, default=latency.HORIZON - 1, help="free-run steps (the look-ahead's 119)")
     ap.add_argument("--blocks", default="32,64,128", help="comma list of throws per program")
     ap.add_argument("--warps", default="4,8", help="comma list of warps per program")
     ap.add_argument("--stages", default="1", help="comma list of Triton pipeline stages")
     ap.add_argument("--hidden", default="0", help="comma list of 0/1: also write the top-layer outputs")
-    ap.add_argument("--calls", type=int, default=200)
-    ap.add_argument("--warmup", type=int, default=10)
-    ap.add_argument("--budget", type=float, default=3.0, help="seconds of timing per row at most")
     args = ap.parse_args(argv)
-    device = args.device if args.device != "auto" else ("gpu" if jax.default_backend() == "gpu" else "cpu")
+    device, meta = latency.run_meta("benchmarks.free_run_kernel", argv, args.device)
+    meta["matmul_precision"] = str(jax.config.jax_default_matmul_precision)
     ints = lambda text: [int(v) for v in text.split(",")]
-    meta = {"date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-            "command": "python -m benchmarks.free_run_kernel " + " ".join(argv if argv is not None else sys.argv[1:]),
-            "machine": platform.node() + (f", {jax.devices('gpu')[0].device_kind}" if device == "gpu" else ", CPU"),
-            "jax": jax.__version__, "matmul_precision": str(jax.config.jax_default_matmul_precision)}
     rows = []
     with jax.default_device(jax.devices(device)[0]):
         for batch in ints(args.batches):
-            save = lambda new, before=list(rows): atomic.write_json_and_table(
-                args.json, {"rows": before + new, "meta": meta, "complete": False}, markdown)
+            save = lambda new, before=list(rows): latency.write_rows(args.json, before + new, meta, markdown)
             rows += rows_for(batch, args.steps, device, ints(args.blocks), ints(args.warps),
                              [bool(v) for v in ints(args.hidden)], args.warmup, args.calls, args.budget, save,
                              ints(args.stages))
-    result = {"rows": rows, "meta": meta, "complete": True}
-    atomic.write_json_and_table(args.json, result, markdown)
-    print(markdown(result))
+    print(markdown(latency.write_rows(args.json, rows, meta, markdown, complete=True)))
     return 0
 
 

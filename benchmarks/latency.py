@@ -107,6 +107,33 @@ def _count(times) -> int:
     return sum(len(r) for r in times) if times and isinstance(times[0], list) else len(times)
 
 
+def add_timing_arguments(ap, budget_s: float):
+    """The options of a benchmark that times jitted calls: --json, --device, --calls, --warmup, --budget."""
+    ap.add_argument("--json", required=True, help="output file (a markdown table is written next to it, .md)")
+    ap.add_argument("--device", choices=("auto", "cpu", "gpu"), default="auto")
+    ap.add_argument("--calls", type=int, default=200)
+    ap.add_argument("--warmup", type=int, default=10)
+    ap.add_argument("--budget", type=float, default=budget_s, help="seconds of timing per row at most")
+
+
+def run_meta(module: str, argv, device_arg: str) -> tuple[str, dict]:
+    """(the device, ``auto`` resolved; the run's meta: date, command, machine, jax) of ``python -m module``."""
+    device = device_arg if device_arg != "auto" else ("gpu" if jax.default_backend() == "gpu" else "cpu")
+    return device, {
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "command": f"python -m {module} " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "machine": platform.node() + (f", {jax.devices('gpu')[0].device_kind}" if device == "gpu" else ", CPU"),
+        "jax": jax.__version__}
+
+
+def write_rows(path: str, rows: list, meta: dict, markdown, complete: bool = False) -> dict:
+    """Write ``{"rows", "meta", "complete"}`` to ``path`` and its table (``markdown(result)``) beside it, both
+    whole or not at all; returns the result."""
+    result = {"rows": rows, "meta": meta, "complete": complete}
+    atomic.write_json_and_table(path, result, markdown)
+    return result
+
+
 def online_setup(model: str, batch: int, device: str, unroll: int = 1, parallel_filter: bool = False):
     """What :func:`jax_rows` times: (params, state, jitted step, jitted look-ahead, frames of one throw), the
     shipped Banana file of ``model`` on ``device``, ``batch`` objects (1: unbatched); ``unroll`` and

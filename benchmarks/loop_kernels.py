@@ -20,9 +20,7 @@ from __future__ import annotations
 
 import argparse
 import collections
-import datetime
 import json
-import platform
 import re
 import sys
 from typing import NamedTuple
@@ -30,7 +28,6 @@ from typing import NamedTuple
 import jax
 
 from benchmarks import latency
-from jaxnae import atomic
 
 # opcodes that launch nothing: they name, group or reinterpret buffers
 FREE = frozenset({"parameter", "get-tuple-element", "tuple", "constant", "bitcast", "after-all", "opt-barrier",
@@ -150,24 +147,16 @@ def markdown(result: dict) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.loop_kernels", description=__doc__.split("\n")[0])
-    ap.add_argument("--json", required=True, help="output file (a markdown table is written next to it, .md)")
-    ap.add_argument("--device", choices=("auto", "cpu", "gpu"), default="auto")
+    latency.add_timing_arguments(ap, budget_s=5.0)
     ap.add_argument("--models", nargs="+", default=["nae", "nae_df"], choices=("nae", "nae_df"))
     ap.add_argument("--batches", default="1,4096", help="comma list of objects per call (1: unbatched)")
     ap.add_argument("--unroll", default="1", help="comma list of look-ahead steps per scan iteration")
     ap.add_argument("--parallel-filter", default="0",
                     help="comma list of 0/1: NAE-DF's look-ahead filter sequential (0) or an associative scan (1; "
                          "online.OnlineConfig.parallel_filter); NAE rows ignore it")
-    ap.add_argument("--calls", type=int, default=200)
-    ap.add_argument("--warmup", type=int, default=10)
-    ap.add_argument("--budget", type=float, default=5.0, help="seconds of timing per row at most")
     args = ap.parse_args(argv)
-    device = args.device if args.device != "auto" else ("gpu" if jax.default_backend() == "gpu" else "cpu")
+    device, meta = latency.run_meta("benchmarks.loop_kernels", argv, args.device)
     parallels = [bool(int(v)) for v in args.parallel_filter.split(",")]
-    meta = {"date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-            "command": "python -m benchmarks.loop_kernels " + " ".join(argv if argv is not None else sys.argv[1:]),
-            "machine": platform.node() + (f", {jax.devices('gpu')[0].device_kind}" if device == "gpu" else ", CPU"),
-            "jax": jax.__version__}
     rows = []
     for batch in (int(b) for b in args.batches.split(",")):
         for model in args.models:
@@ -175,11 +164,8 @@ def main(argv=None) -> int:
                 for parallel in parallels if model == "nae_df" else [False]:
                     rows += rows_for(model, batch, device, unroll, args.warmup, args.calls, args.budget, parallel)
                     print(json.dumps(rows[-2:]), flush=True)
-                    atomic.write_json_and_table(args.json, {"rows": rows, "meta": meta, "complete": False},
-                                                markdown)
-    result = {"rows": rows, "meta": meta, "complete": True}
-    atomic.write_json_and_table(args.json, result, markdown)
-    print(markdown(result))
+                    latency.write_rows(args.json, rows, meta, markdown)
+    print(markdown(latency.write_rows(args.json, rows, meta, markdown, complete=True)))
     return 0
 
 
