@@ -172,6 +172,6 @@ def single(with_hidden: bool = False):
         grow = lambda x, batched: x if batched else jnp.broadcast_to(x, (axis_size,) + x.shape)
         carry, hidden, state, dts = jax.tree.map(grow, (carry, hidden, state, dts), tuple(in_batched[1:]))
         out = free_run_batch(params, carry, hidden, state, dts, with_hidden)
-        return out, (True, with_hidden)
+        return out, (True, True if with_hidden else None)
 
     return free_run

@@ -65,6 +65,9 @@ def test_vmapped_single_throw_calls_one_kernel_and_refuses_bad_widths():
                                                     state[2], dts[0])
     assert no_hidden is None
     np.testing.assert_allclose(alone, ref.state[2], rtol=1e-5, atol=1e-5)
+    without = jax.vmap(lambda c, h, s: fused_free_run.single(False)(params, c, h, s, dts[0]))(carry, hidden, state)
+    assert without[1] is None
+    np.testing.assert_array_equal(without[0], states)
     odd = nae.init(jax.random.PRNGKey(0), params.norm, width=24, num_layers=1)
     with pytest.raises(ValueError, match="width 24 must be a power of two"):
         fused_free_run.free_run_batch(odd, jax.tree.map(lambda x: x[:, :1, :24], carry), hidden[:, :24], state, dts)
