@@ -146,6 +146,7 @@ def fk(q, arm: ArmConfig = ArmConfig()):
     The products are at full float32 precision whatever ``jax_default_matmul_precision`` says: a GPU's
     default (TF32, 10-bit mantissa) puts the flange of a base 2.6 m from the origin mm off, and the catch
     scene's home-pose IK then fails its 1e-4 residual."""
+    q = jnp.asarray(q)  # a float64 numpy q becomes JAX's float type (float32 unless x64 is on)
     t = base_transform(arm, q.dtype)
     for i in range(6):
         t = jnp.matmul(t, dh_transform(q[i], DH_A[i], DH_D[i], DH_ALPHA[i]), precision=FULL)
