@@ -423,9 +423,7 @@ def main(argv=None) -> int:
     def save(complete: bool) -> dict:
         """JSON + table of the rows so far, rewritten after every row group (a time box keeps its part)."""
         meta["load_after"] = [round(x, 2) for x in os.getloadavg()]
-        result = {"rows": rows, "meta": meta, "complete": complete}
-        atomic.write_json_and_table(args.json, result, markdown)
-        return result
+        return write_rows(args.json, rows, meta, markdown, complete)
 
     for batch in batches:
         for model in args.models:
