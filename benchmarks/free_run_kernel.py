@@ -20,14 +20,12 @@ import jax
 import numpy as np
 
 from benchmarks import latency
-from jaxnae import fused_free_run, nae
+from jaxnae import fused_free_run, nae, online
 
 
 def start_of_look_ahead(batch: int, device: str):
     """(params, carry, hidden, state) [batch, ...] as the online NAE carries them after 60 frames of a throw."""
     params, state, _, _, frames = latency.online_setup("nae", batch, device)
-    from jaxnae import online
-
     step = jax.jit(jax.vmap(online.step, in_axes=(None, 0, 0))) if batch > 1 else jax.jit(online.step)
     for frame in frames[:60]:
         state, _ = step(params, state, frame)
@@ -51,7 +49,7 @@ def rows_for(batch: int, steps: int, device: str, blocks, warps, hidden_options,
     done(rows)
     seen = set()
     for block in blocks:
-        rows_used = max(16, min(block, 1 << (batch - 1).bit_length()))  # what free_run_batch makes of it
+        rows_used = fused_free_run.block_rows_for(batch, block)
         if rows_used in seen:
             continue
         seen.add(rows_used)

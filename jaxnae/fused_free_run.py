@@ -36,6 +36,12 @@ def _check_width(width: int):
         raise ValueError(f"fused free run: LSTM width {width} must be a power of two >= 16 (Triton block shapes)")
 
 
+def block_rows_for(batch: int, block_rows: int) -> int:
+    """Throws per program :func:`free_run_batch` uses for ``batch`` throws and ``block_rows`` asked: at least
+    16 (Triton's smallest dot), at most the batch rounded up to a power of two."""
+    return max(16, min(block_rows, 1 << (batch - 1).bit_length()))
+
+
 def _sigmoid(x):
     return 1.0 / (1.0 + jnp.exp(-x))
 
@@ -108,7 +114,7 @@ def free_run_batch(params, carry: lstm.LSTMCarry, hidden, state, dts, with_hidde
         raise ValueError(f"fused free run: the bottom layer reads {layers[0].weight.shape[0] - width} inputs, "
                          f"not its width {width} (free running feeds it the top layer's output)")
     b, steps = state.shape[0], dts.shape[-1]
-    rows = max(16, min(block_rows, 1 << (b - 1).bit_length()))
+    rows = block_rows_for(b, block_rows)
     padded = -(-b // rows) * rows
     if interpret is None:
         interpret = jax.default_backend() != "gpu"
@@ -125,7 +131,8 @@ def free_run_batch(params, carry: lstm.LSTMCarry, hidden, state, dts, with_hidde
     dt = _pad_rows(jnp.broadcast_to(dts, (b, steps)), padded).astype(dtype)
 
     whole = lambda shape: pl.BlockSpec(shape, lambda i: (0,) * len(shape))
-    by_rows = lambda shape, axis: pl.BlockSpec(shape, lambda i: tuple(i if k == axis else 0 for k in range(len(shape))))
+    by_rows = lambda shape, axis: pl.BlockSpec(shape, lambda i: tuple(i if k == axis else 0
+                                                                      for k in range(len(shape))))
     in_specs = ([whole(w.shape) for w in weights] + [whole(bb.shape) for bb in biases]
                 + [whole(wa.shape), whole(ba.shape), by_rows((num_layers, rows, width), 1),
                    by_rows((num_layers, rows, width), 1), by_rows((rows, width), 0), by_rows((rows, LANES), 0),
