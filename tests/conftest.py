@@ -15,12 +15,13 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _OWN_COMPILATION_CACHE = tempfile.mkdtemp(prefix="jaxnae-tests-xla-")
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _OWN_COMPILATION_CACHE
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
-# LLVM's expensive optimisation passes off for the test run (and the CLI subprocesses it starts): most of the
-# suite's time is compiling, these passes a fifth of it, and the tests' programs are small and run briefly; what
-# the programs compute is the same. A setting of the flag already in XLA_FLAGS wins.
-_FAST_COMPILE = "--xla_llvm_disable_expensive_passes"
-if _FAST_COMPILE not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_FAST_COMPILE}=true".strip()
+# Faster compiles for the test run (and the CLI subprocesses it starts): most of the suite's time is compiling,
+# and the tests' programs are small and run briefly. LLVM's expensive optimisation passes off (a fifth of the
+# compile time), and XLA:CPU's older loop emitters instead of its fusion emitters (a third of what is left on
+# the slowest tests; docs/test_suite_time.md). A setting of a flag already in XLA_FLAGS wins.
+for _flag, _value in (("--xla_llvm_disable_expensive_passes", "true"), ("--xla_cpu_use_fusion_emitters", "false")):
+    if _flag not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}={_value}".strip()
 # two workers on one GPU must not each take most of its memory
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
