@@ -1,5 +1,7 @@
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 
 # Headless rendering (the catch video test): EGL, which mesa provides without a display; set before mujoco loads.
@@ -18,10 +20,18 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
 # Faster compiles for the test run (and the CLI subprocesses it starts): most of the suite's time is compiling,
 # and the tests' programs are small and run briefly. LLVM's expensive optimisation passes off (a fifth of the
 # compile time), and XLA:CPU's older loop emitters instead of its fusion emitters (a third of what is left on
-# the slowest tests; docs/test_suite_time.md). A setting of a flag already in XLA_FLAGS wins.
-for _flag, _value in (("--xla_llvm_disable_expensive_passes", "true"), ("--xla_cpu_use_fusion_emitters", "false")):
-    if _flag not in os.environ.get("XLA_FLAGS", ""):
-        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}={_value}".strip()
+# the slowest tests; docs/test_suite_time.md); what the programs compute is the same. A setting of a flag
+# already in XLA_FLAGS wins (the xdist workers inherit the first process's). XLA aborts the process on a flag it
+# does not know, so each is first tried in a subprocess: a jax without it runs the suite without it.
+def _xla_accepts(flag: str) -> bool:
+    env = {**os.environ, "XLA_FLAGS": flag, "JAX_PLATFORMS": "cpu"}
+    probe = subprocess.run([sys.executable, "-c", "import jax; jax.devices()"], env=env, capture_output=True)
+    return probe.returncode == 0
+
+
+for _flag in ("--xla_llvm_disable_expensive_passes=true", "--xla_cpu_use_fusion_emitters=false"):
+    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", "") and _xla_accepts(_flag):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}".strip()
 # two workers on one GPU must not each take most of its memory
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
