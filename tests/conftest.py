@@ -23,15 +23,17 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
 # the slowest tests; docs/test_suite_time.md); what the programs compute is the same. A setting of a flag
 # already in XLA_FLAGS wins (the xdist workers inherit the first process's). XLA aborts the process on a flag it
 # does not know, so each is first tried in a subprocess: a jax without it runs the suite without it.
-def _xla_accepts(flag: str) -> bool:
-    env = {**os.environ, "XLA_FLAGS": flag, "JAX_PLATFORMS": "cpu"}
+def _xla_accepts(flags: list[str]) -> bool:
+    env = {**os.environ, "XLA_FLAGS": " ".join(flags), "JAX_PLATFORMS": "cpu"}
     probe = subprocess.run([sys.executable, "-c", "import jax; jax.devices()"], env=env, capture_output=True)
     return probe.returncode == 0
 
 
-for _flag in ("--xla_llvm_disable_expensive_passes=true", "--xla_cpu_use_fusion_emitters=false"):
-    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", "") and _xla_accepts(_flag):
-        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}".strip()
+_wanted = [f for f in ("--xla_llvm_disable_expensive_passes=true", "--xla_cpu_use_fusion_emitters=false")
+           if f.split("=")[0] not in os.environ.get("XLA_FLAGS", "")]
+if _wanted:  # one probe for all of them, one a flag only where that fails
+    _known = _wanted if _xla_accepts(_wanted) else [f for f in _wanted if _xla_accepts([f])]
+    os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), *_known]).strip()
 # two workers on one GPU must not each take most of its memory
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
