@@ -122,7 +122,8 @@ def run_meta(module: str, argv, device_arg: str) -> tuple[str, dict]:
     return device, {
         "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         "command": f"python -m {module} " + " ".join(argv if argv is not None else sys.argv[1:]),
-        "machine": platform.node() + (f", {jax.devices('gpu')[0].device_kind}" if device == "gpu" else ", CPU"),
+        "machine": f"{platform.node()}: {os.cpu_count()} CPU cores, {platform.processor() or platform.machine()}"
+                   + (f", {jax.devices('gpu')[0].device_kind}" if device == "gpu" else ""),
         "jax": jax.__version__}
 
 
@@ -403,7 +404,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     global REPEATS
     REPEATS = args.repeat
-    device = args.device if args.device != "auto" else ("gpu" if jax.default_backend() == "gpu" else "cpu")
+    device, meta = run_meta("benchmarks.latency", argv, args.device)
     batches = [int(b) for b in (args.batches or ("1,64" if args.quick else "1,64,4096")).split(",")]
     unrolls = [int(u) for u in args.unroll.split(",")]
     if any(u < 1 for u in unrolls):
@@ -411,12 +412,7 @@ def main(argv=None) -> int:
     calls = args.calls or (200 if args.quick else 2000)
     budget = args.budget or (3.0 if args.quick else 30.0)
     warmup = args.warmup if args.warmup is not None else (10 if args.quick else 50)
-    meta = {"date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-            "command": "python -m benchmarks.latency " + " ".join(argv if argv is not None else sys.argv[1:]),
-            "machine": f"{platform.node()}: {os.cpu_count()} CPU cores, {platform.processor() or platform.machine()}"
-                       + (f", {jax.devices('gpu')[0].device_kind}" if device == "gpu" else ""),
-            "jax": jax.__version__, "python": platform.python_version(),
-            "load_before": [round(x, 2) for x in os.getloadavg()]}
+    meta.update(python=platform.python_version(), load_before=[round(x, 2) for x in os.getloadavg()])
     meta["machine_measured"] = measure_machine(device)
     rows = []
 
