@@ -151,6 +151,10 @@ def init(params, config: OnlineConfig | predictors.ModelConfig = OnlineConfig(),
     if not (isinstance(config.unroll, int) and config.unroll >= 1):
         raise ValueError(f"OnlineConfig.unroll = {config.unroll!r}: must be an int >= 1 (look-ahead steps per scan "
                          "iteration)")
+    if config.model.canonical_frames > 0:
+        raise ValueError(f"canonical_frames = {config.model.canonical_frames}: a model that sees each throw in its own "
+                         "frame (jaxnae.throw_frame) is not supported on a live stream yet, which would have to replay "
+                         "a throw's first frames once its frame is known; use it through jaxnae.predictors")
     is_df = isinstance(params, nae_df.NAEDFParams)
     if is_df != (config.model.model == "nae_df"):
         raise ValueError(f"params are {type(params).__name__} but the config's model is {config.model.model!r}")

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnae import baselines, data, kalman, nae, nae_df, states
+from jaxnae import baselines, data, kalman, nae, nae_df, states, throw_frame
 from jaxnae.data import FRAME_DT
 from jaxnae.metrics import split_mask
 
@@ -40,6 +40,7 @@ class ModelConfig(NamedTuple):
     measured_start: bool = False  # physics steps start from the measured position, not the fitted one
     start_window: int = 0  # > 0: physics steps start from p, v fitted over this many frames with NAE's accelerations
     orientation_input: bool = False  # the encoder also reads each frame's measured orientation (9 rotation entries)
+    canonical_frames: int = 0  # > 0: the model sees each throw in its own frame, fixed by this many first frames
 
 
 ORIENTATION_FEATURES = 9  # the rotation matrix's entries
@@ -81,6 +82,9 @@ def check_model_config(config: ModelConfig) -> None:
     scale = config.filter.cov_scale
     if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):
         raise ValueError(f"filter.cov_scale = {scale!r}: must be a finite number > 0")
+    if config.canonical_frames < 0 or config.canonical_frames == 1:
+        raise ValueError(f"canonical_frames = {config.canonical_frames}: must be 0 (off) or at least 2 (the frames "
+                         "whose velocity fixes the throw's frame, jaxnae.throw_frame)")
     if config.measured_start and config.start_window > 0:
         raise ValueError("measured_start and start_window > 0 both choose the start position: set one "
                          "(--measured-start needs --start-window 0)")
@@ -119,18 +123,56 @@ def _goal_row(length, k):
     return jnp.clip(length - 2 - k, 0)
 
 
+def in_throw_frame(config: ModelConfig, t, position, mask, rotation=None):
+    """(frame, position [T, 3], rotation [T, 3, 3] or None) of one throw as the model sees them: in the throw's
+    own frame (:mod:`jaxnae.throw_frame`) where ``config.canonical_frames`` > 0 (else frame None, the room's)."""
+    if config.canonical_frames == 0:
+        return None, position, rotation
+    frame = throw_frame.fit(t, position, mask, config.canonical_frames)
+    local_rotation = None if rotation is None else throw_frame.rotation_to_local(frame, rotation)
+    return frame, throw_frame.to_local(frame, position), local_rotation
+
+
+def batch_in_throw_frame(config: ModelConfig, trajectories: data.Trajectories) -> data.Trajectories:
+    """A batch of throws as the model sees them (:func:`in_throw_frame` on each; the same batch where
+    ``config.canonical_frames`` is 0): how the trainer hands a canonical model its training throws."""
+    if config.canonical_frames == 0:
+        return trajectories
+    position, rotation = _batch_in_throw_frame(config.canonical_frames, trajectories.t, trajectories.position,
+                                               trajectories.mask, trajectories.rotation)
+    return trajectories._replace(position=np.asarray(position), rotation=np.asarray(rotation))
+
+
+@partial(jax.jit, static_argnames=("frames",))
+def _batch_in_throw_frame(frames: int, t, position, mask, rotation):
+    config = ModelConfig(canonical_frames=frames)
+    return jax.vmap(lambda *a: in_throw_frame(config, *a)[1:])(t, position, mask, rotation)
+
+
+def _positions_to_world(frame, position):
+    return position if frame is None else throw_frame.to_world(frame, position)
+
+
+def _beliefs_to_world(frame, belief: kalman.Gaussian) -> kalman.Gaussian:
+    if frame is None:
+        return belief
+    return kalman.Gaussian(throw_frame.state_to_world(frame, belief.mean), throw_frame.cov_to_world(frame, belief.cov))
+
+
 def nae_goal_predictions(params: nae.NAEParams, config: ModelConfig, t, position, mask, length, rotation=None):
     """NAE's ĝ_k for every k of one throw: [T, 3]."""
+    frame, position, rotation = in_throw_frame(config, t, position, mask, rotation)
     inputs = states.causal_states(t, position, mask, config.causal_window)
     dts = time_steps(t, length)
     forced = forced_rollout(params, config, inputs, position, dts, rotation)
     ks, valid = split_mask(t.shape[0], length)
     goal = jax.vmap(lambda k: nae.rollout_from(params, forced, k, dts).state[_goal_row(length, k), :3])(ks)
-    return jnp.where(valid[:, None], goal, jnp.nan)
+    return jnp.where(valid[:, None], _positions_to_world(frame, goal), jnp.nan)
 
 
 def nae_df_goal_beliefs(params: nae_df.NAEDFParams, config: ModelConfig, t, position, mask, length, rotation=None):
     """NAE-DF's belief about the goal frame's state for every k of one throw: Gaussian [T, 9], [T, 9, 9]."""
+    frame, position, rotation = in_throw_frame(config, t, position, mask, rotation)
     inputs = states.causal_states(t, position, mask, config.causal_window)
     dts = time_steps(t, length)
     forced = forced_rollout(params.nae, config, inputs, position, dts, rotation)
@@ -141,7 +183,7 @@ def nae_df_goal_beliefs(params: nae_df.NAEDFParams, config: ModelConfig, t, posi
         beliefs = nae_df.predict_from(params, config.filter, filtered, forced, k, dts)
         return jax.tree.map(lambda x: x[_goal_row(length, k)], beliefs)
 
-    goal = jax.vmap(at)(ks)
+    goal = _beliefs_to_world(frame, jax.vmap(at)(ks))
     return kalman.Gaussian(jnp.where(valid[:, None], goal.mean, jnp.nan),
                            jnp.where(valid[:, None, None], goal.cov, jnp.nan))
 
@@ -164,25 +206,29 @@ def nae_trajectory(params: nae.NAEParams, config: ModelConfig, t, position, mask
     """Predicted future states after the last observed frame: [horizon, 9] (SI, y up), one every ``dt``.
 
     t [T] s, position [T, 3] m, mask [T] (observed frames first, then padding); rotation [T, 3, 3] the measured
-    orientation, for a model that reads it.
+    orientation, for a model that reads it. A model with ``config.canonical_frames`` > 0 fits the throw's frame to
+    the first of the observed frames (at least two); the states come back in the room's frame.
     """
+    frame, position, rotation = in_throw_frame(config, t, position, mask, rotation)
     k = _last_observed(mask)
     inputs = states.causal_states(t, position, mask, config.causal_window)
     dts = _future_dts(t, k, dt)
     forced = forced_rollout(params, config, inputs, position, dts, rotation)
-    return nae.rollout_from(params, forced, k, dts, horizon).state
+    future = nae.rollout_from(params, forced, k, dts, horizon).state
+    return future if frame is None else throw_frame.state_to_world(frame, future)
 
 
 def nae_df_trajectory(params: nae_df.NAEDFParams, config: ModelConfig, t, position, mask, horizon: int,
                       dt: float = FRAME_DT, rotation=None) -> kalman.Gaussian:
     """NAE-DF's future beliefs after the last observed frame: mean [horizon, 9], cov [horizon, 9, 9]
     (arguments as :func:`nae_trajectory`)."""
+    frame, position, rotation = in_throw_frame(config, t, position, mask, rotation)
     k = _last_observed(mask)
     inputs = states.causal_states(t, position, mask, config.causal_window)
     dts = _future_dts(t, k, dt)
     forced = forced_rollout(params.nae, config, inputs, position, dts, rotation)
     filtered = nae_df.filter_observed(params, config.filter, inputs, position, dts, forced)  # rows > k unused
-    return nae_df.predict_from(params, config.filter, filtered, forced, k, dts, horizon)
+    return _beliefs_to_world(frame, nae_df.predict_from(params, config.filter, filtered, forced, k, dts, horizon))
 
 
 def compiled_config(config: ModelConfig) -> ModelConfig:

@@ -82,6 +82,7 @@ class Config(NamedTuple):
     norm_first_frame: int = 0
     measured_start: bool = False
     orientation_input: bool = False
+    canonical_frames: int = 0
     start_window: int = 8
     learn_q: bool = True
     aligned_acceleration: bool = True
@@ -147,6 +148,10 @@ FIELD_HELP = {
     "measured_start": "physics steps start from the measured position, not the fitted one",
     "orientation_input": "the encoder also reads each observed frame's measured orientation (the rotation matrix of "
                          "the file's quaternion, x y z w); not the paper's NAE, which reads positions only",
+    "canonical_frames": "N > 0: the model sees each throw in its own frame (turned about y so that the horizontal "
+                        "velocity of its first N frames points along +z, frame 0 at x = z = 0; jaxnae.throw_frame), "
+                        "the symmetry the augmentation otherwise teaches; augment only a little with it (e.g. "
+                        "--max-angle 0.1 --shift-xz 0.1, what session 54 measured); 0: the room's frame, as the paper",
     "start_window": "0: physics steps start from the causal quadratic fit's p, v; W > 0 (at most "
                     "--causal-window): from p, v fitted to the last W frames with NAE's own accelerations",
     "learn_q": "NAE-DF learns Q's diagonal (else it stays at its initial value)",
@@ -185,6 +190,9 @@ class TrainData(NamedTuple):
     rotation: jax.Array | None = None  # [N, T, 3, 3] measured orientation, kept only for a model that reads it
 
 
+MAX_CANONICAL_ANGLE = 0.5  # rad, the largest rotation augmentation allowed with canonical_frames
+
+
 def check_config(config: Config) -> None:
     """Raise ValueError naming the first setting that cannot train (before anything is loaded or written)."""
     predictors.check_model_config(model_config(config))
@@ -208,6 +216,10 @@ def check_config(config: Config) -> None:
     if config.nae_lr_scale != 1.0 and config.model != "nae_df":
         problems.append(f"nae_lr_scale = {config.nae_lr_scale}: only NAE-DF has parameters beside the NAE's (use 1 "
                         "with --model nae)")
+    if config.canonical_frames > 0 and config.max_angle > MAX_CANONICAL_ANGLE:
+        problems.append(f"max_angle = {config.max_angle:g} with canonical_frames = {config.canonical_frames}: a "
+                        f"rotation of more than {MAX_CANONICAL_ANGLE} rad turns the throws back in every direction, "
+                        "undoing their own frame; jitter it instead (e.g. --max-angle 0.1 --shift-xz 0.1)")
     if config.l4 not in ("nll", "paper"):
         problems.append(f"l4 = {config.l4!r}: must be 'nll' or 'paper'")
     if not 0.0 <= config.val_fraction < 1.0:
@@ -222,6 +234,7 @@ def model_config(config: Config) -> predictors.ModelConfig:
     return predictors.ModelConfig(model=config.model, width=config.width, layers=config.layers,
                                   causal_window=config.causal_window, measured_start=config.measured_start,
                                   orientation_input=config.orientation_input,
+                                  canonical_frames=config.canonical_frames,
                                   start_window=config.start_window,
                                   filter=nae_df.FilterConfig(position_std=config.position_std, learn_q=config.learn_q,
                                                              aligned_acceleration=config.aligned_acceleration,
@@ -527,7 +540,7 @@ RESUMABLE_CHANGES = ("data", "out", "epochs", "eval_every", "skip_bad", "unroll"
 # What a run whose config.json predates a field ran with.
 LEGACY_VALUES = {"filter_lr_scale": 1.0, "ema_epochs": 0.0, "aligned_acceleration": False, "nae_start": False,
                  "orientation_input": False, "feature_lr_scale": 1.0, "norm_first_frame": 0,
-                 "nae_lr_scale": 1.0, "best_from_epoch": 0, "unroll": 1}
+                 "nae_lr_scale": 1.0, "best_from_epoch": 0, "unroll": 1, "canonical_frames": 0}
 
 
 def resume_differences(saved: dict, config: Config) -> list:
@@ -713,11 +726,12 @@ def run(config: Config, resume: bool = False, progress: bool = True, time_limit_
     source = {name: data.throw_source(root, name) for name in objects_of(config)}  # what train_names refer to
     for path, reason in skipped:
         print(f"skipped {reason}", file=sys.stderr)
-    train = prepare(train_ds.trajectories, config.causal_window, config.orientation_input)
+    mconf = model_config(config)
+    train = prepare(predictors.batch_in_throw_frame(mconf, train_ds.trajectories), config.causal_window,
+                    config.orientation_input)
     n_train = int(train.inputs.shape[0])
     mesh = sharding.make_mesh(devices)
     init, epoch_fn = make_train(config, train, mesh, stacked=several)
-    mconf = model_config(config)
     started = [_start(c, init, mconf, resume) for c in configs]
     states = [s for s, _, _ in started]
     bests = [b for _, b, _ in started]

@@ -1,0 +1,76 @@
+"""A throw's own frame: the room turned about the vertical so that the throw starts along +z from x = z = 0.
+
+The flight of a thrown object does not depend on where in the room it is thrown nor which way it flies
+(gravity is along -y; the air is still), and the paper's throws run both ways along z from anywhere over
+about 5 m. The paper's NAE learns that symmetry from augmentation (random rotations about y, shifts). A model
+with ``ModelConfig.canonical_frames = n`` is given it instead: every throw is expressed in its own frame, fixed
+by its first ``n`` frames, before the model sees it, and every prediction is turned back into the room:
+
+- the local frame's origin is frame 0's horizontal position (x, z; height unchanged);
+- its rotation about y turns the horizontal velocity of a least-squares line through frames 0..n-1 onto +z.
+
+With n = 9 the frame is causal from frame 8 on, and Leading Time is evaluated from frame 9 (``metrics``).
+Rigid motions about the vertical of a throw then leave a model's predictions rigidly moved with it (tested);
+that of a model without it only approximately so.
+
+Shapes: one throw (vmap for a batch). Units: m, s; y up.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxnae.augment import rotation_about_y
+
+
+class ThrowFrame(NamedTuple):
+    rotation: jax.Array  # [3, 3] world-from-local, a rotation about y
+    origin: jax.Array  # [3] m, the local origin in the room (y = 0)
+
+
+def fit(t, position, mask, frames: int) -> ThrowFrame:
+    """The frame of one throw from its first ``frames`` recorded frames (t [T] s, position [T, 3] m, mask [T]).
+
+    Needs at least two recorded frames among them; a throw without horizontal motion (vertical) keeps the
+    room's axes."""
+    n = min(frames, t.shape[0])
+    w = mask[:n]
+    tc = t[:n] - t[0]
+    t_mean = jnp.sum(w * tc) / jnp.sum(w)
+    p_mean = jnp.sum(w[:, None] * position[:n], axis=0) / jnp.sum(w)
+    dt = tc - t_mean
+    velocity = jnp.sum((w * dt)[:, None] * (position[:n] - p_mean), axis=0) / jnp.sum(w * dt**2)
+    heading = jnp.arctan2(velocity[0], velocity[2])  # 0 (room axes) for a vertical throw
+    origin = position[0] * jnp.array([1.0, 0.0, 1.0], position.dtype)
+    return ThrowFrame(rotation_about_y(heading).astype(position.dtype), origin)
+
+
+def to_local(frame: ThrowFrame, position):
+    """Room positions [..., 3] → the throw's frame."""
+    return (position - frame.origin) @ frame.rotation
+
+
+def to_world(frame: ThrowFrame, position):
+    """Positions [..., 3] in the throw's frame → the room."""
+    return position @ frame.rotation.T + frame.origin
+
+
+def rotation_to_local(frame: ThrowFrame, rotation):
+    """World-from-body orientations [..., 3, 3] → local-from-body."""
+    return frame.rotation.T @ rotation
+
+
+def state_to_world(frame: ThrowFrame, state):
+    """States [..., 9] (p, v, a) in the throw's frame → the room (v, a only turned)."""
+    r = frame.rotation
+    return jnp.concatenate([to_world(frame, state[..., :3]), state[..., 3:6] @ r.T, state[..., 6:9] @ r.T], axis=-1)
+
+
+def cov_to_world(frame: ThrowFrame, cov):
+    """Covariances [..., 3k, 3k] of k stacked 3-vectors in the throw's frame → the room."""
+    k = cov.shape[-1] // 3
+    big = jnp.kron(jnp.eye(k, dtype=cov.dtype), frame.rotation)
+    return big @ cov @ big.T
