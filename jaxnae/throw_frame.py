@@ -13,7 +13,10 @@ With n = 9 the frame is causal from frame 8 on, and Leading Time is evaluated fr
 Rigid motions about the vertical of a throw then leave a model's predictions rigidly moved with it (tested);
 that of a model without it only approximately so.
 
-Shapes: one throw (vmap for a batch). Units: m, s; y up.
+Shapes: one throw (vmap for a batch). Units: m, s; y up. Every product is at full float32 precision: at a
+GPU's default (TensorFloat32, a 10-bit mantissa) turning positions 3 m from the origin moves them by about a
+millimetre, a tenth of the 1-cm ball of Leading Time (session 54 trained and validated so on an H100 before the
+pin: the same files read up to 0.12 s differently on this CPU).
 """
 
 from __future__ import annotations
@@ -24,6 +27,12 @@ import jax
 import jax.numpy as jnp
 
 from jaxnae.augment import rotation_about_y
+
+_HIGHEST = jax.lax.Precision.HIGHEST
+
+
+def _mm(a, b):
+    return jnp.matmul(a, b, precision=_HIGHEST)
 
 
 class ThrowFrame(NamedTuple):
@@ -50,27 +59,28 @@ def fit(t, position, mask, frames: int) -> ThrowFrame:
 
 def to_local(frame: ThrowFrame, position):
     """Room positions [..., 3] → the throw's frame."""
-    return (position - frame.origin) @ frame.rotation
+    return _mm(position - frame.origin, frame.rotation)
 
 
 def to_world(frame: ThrowFrame, position):
     """Positions [..., 3] in the throw's frame → the room."""
-    return position @ frame.rotation.T + frame.origin
+    return _mm(position, frame.rotation.T) + frame.origin
 
 
 def rotation_to_local(frame: ThrowFrame, rotation):
     """World-from-body orientations [..., 3, 3] → local-from-body."""
-    return frame.rotation.T @ rotation
+    return _mm(frame.rotation.T, rotation)
 
 
 def state_to_world(frame: ThrowFrame, state):
     """States [..., 9] (p, v, a) in the throw's frame → the room (v, a only turned)."""
     r = frame.rotation
-    return jnp.concatenate([to_world(frame, state[..., :3]), state[..., 3:6] @ r.T, state[..., 6:9] @ r.T], axis=-1)
+    return jnp.concatenate([to_world(frame, state[..., :3]), _mm(state[..., 3:6], r.T), _mm(state[..., 6:9], r.T)],
+                           axis=-1)
 
 
 def cov_to_world(frame: ThrowFrame, cov):
     """Covariances [..., 3k, 3k] of k stacked 3-vectors in the throw's frame → the room."""
     k = cov.shape[-1] // 3
     big = jnp.kron(jnp.eye(k, dtype=cov.dtype), frame.rotation)
-    return big @ cov @ big.T
+    return _mm(_mm(big, cov), big.T)
