@@ -19,7 +19,13 @@ What it carries is exactly what the offline predictors compute for the newest fr
   :class:`jaxnae.nae.Rollout`, as ``nae.teacher_forced`` makes it; ``measured_start`` and ``start_window``
   honoured, the latter with the window's NAE accelerations, one per frame);
 - for NAE-DF, the filter belief after fusing the newest frame's measured position and NAE's acceleration for
-  it, as :func:`jaxnae.nae_df.filter_observed` does (true Δt between frames).
+  it, as :func:`jaxnae.nae_df.filter_observed` does (true Δt between frames);
+- for a model that sees each throw in its own frame (``ModelConfig.canonical_frames`` = n > 0,
+  :mod:`jaxnae.throw_frame`), that frame: until the throw has n frames it is not known, the window is kept in the
+  room's frame and the output says NO_ESTIMATE; at the n-th frame the frame is fitted to the window and the n
+  frames are fused again in it from a fresh state (a replay of n steps); from then on every frame is turned into
+  it as it arrives and every output turned back into the room's frame. So such a stream equals the offline
+  predictor from frame n - 1 on.
 
 The look-ahead is :func:`jaxnae.nae.rollout_from` (NAE) or :func:`jaxnae.nae_df.predict_from` (NAE-DF) from
 that state; it is computed from, and never written back to, the carried state. So after frames 0..k of a
@@ -38,7 +44,8 @@ The stream never raises and never outputs NaN. Every output carries ``flags``, a
     DROPPED      frames are missing before this one (step > 1.5 dt); fused with the true Δt
     RESET        a new throw: a gap longer than max_gap (either direction in time) or persistent jumps;
                  the old throw is dropped and this frame is frame 0 of the new one
-    NO_ESTIMATE  no frame accepted in the current throw yet: the predictions are zeros
+    NO_ESTIMATE  no frame accepted in the current throw yet (a model in the throw's own frame: fewer than
+                 ``canonical_frames``): the predictions are zeros
 
 An ignored frame leaves the state as it was, and the output is the prediction from the last accepted frame
 (``out.t`` says which). Time stamps are float32: rebase them to a recent origin (the CLI does, in float64);
@@ -59,7 +66,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnae import data, intercept, kalman, lstm, nae, nae_df, predictors, states
+from jaxnae import data, intercept, kalman, lstm, nae, nae_df, predictors, states, throw_frame
 from jaxnae.data import FRAME_DT
 
 ACCEPTED = 1 << 0
@@ -126,6 +133,8 @@ class OnlineState(NamedTuple):
     causal: jax.Array  # [9] causal state (p, v, a) of the newest frame, SI
     forced: nae.Rollout  # NAE after the newest frame: state [9] (next frame), hidden [width], carry
     belief: kalman.Gaussian | None  # NAE-DF: mean [9], cov [9, 9] after the newest frame; None for NAE
+    frame: throw_frame.ThrowFrame  # the throw's own frame (canonical_frames > 0, once known), else the room's;
+    # position, acceleration, causal, forced and belief are in it
 
 
 class Output(NamedTuple):
@@ -151,10 +160,13 @@ def init(params, config: OnlineConfig | predictors.ModelConfig = OnlineConfig(),
     if not (isinstance(config.unroll, int) and config.unroll >= 1):
         raise ValueError(f"OnlineConfig.unroll = {config.unroll!r}: must be an int >= 1 (look-ahead steps per scan "
                          "iteration)")
-    if config.model.canonical_frames > 0:
-        raise ValueError(f"canonical_frames = {config.model.canonical_frames}: a model that sees each throw in its own "
-                         "frame (jaxnae.throw_frame) is not supported on a live stream yet, which would have to replay "
-                         "a throw's first frames once its frame is known; use it through jaxnae.predictors")
+    n = config.model.canonical_frames
+    if n > config.model.causal_window:
+        raise ValueError(f"canonical_frames = {n}: the stream fits the throw's frame to its window, which holds "
+                         f"causal_window = {config.model.causal_window} frames")
+    if n > 0 and config.model.orientation_input:
+        raise ValueError(f"canonical_frames = {n} with orientation_input: the stream keeps only the newest "
+                         "orientation, which a replay of the throw's first frames would need for each")
     is_df = isinstance(params, nae_df.NAEDFParams)
     if is_df != (config.model.model == "nae_df"):
         raise ValueError(f"params are {type(params).__name__} but the config's model is {config.model.model!r}")
@@ -172,7 +184,8 @@ def init(params, config: OnlineConfig | predictors.ModelConfig = OnlineConfig(),
         frames=jnp.zeros((), jnp.int32), rejects=jnp.zeros((), jnp.int32), rotation=jnp.eye(3, dtype=dtype),
         held=jnp.zeros((), jnp.int32), causal=zero9,
         forced=nae.Rollout(zero9, jnp.zeros(width, dtype), lstm.zero_carry(inner.lstm), zero9),
-        belief=nae_df.initial_belief(config.model.filter, zero9) if is_df else None)
+        belief=nae_df.initial_belief(config.model.filter, zero9) if is_df else None,
+        frame=throw_frame.ThrowFrame(jnp.eye(3, dtype=dtype), jnp.zeros(3, dtype)))
     if batch is not None:
         state = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), state)
     return state
@@ -233,8 +246,24 @@ def _fuse(params, state: OnlineState, t, position, rotation) -> OnlineState:
                           forced=nae.Rollout(next_state, hidden, carry, start), belief=belief)
 
 
+def _replay(params, state: OnlineState) -> OnlineState:
+    """The state of a throw that has just reached ``canonical_frames`` = n frames (kept in the room's frame): its
+    frame fitted to them, and the n frames fused again in it from a fresh state."""
+    n = state.config.model.canonical_frames
+    t, position, weight = state.t[-n:], state.position[-n:], state.weight[-n:]
+    frame = throw_frame.fit(t, position, weight, n)
+    fresh = init(params, state.config, state.workspace)._replace(frame=frame)
+
+    def fuse(s, x):
+        return _fuse(params, s, x[0], x[1], s.rotation), None
+
+    replayed, _ = jax.lax.scan(fuse, fresh, (t, throw_frame.to_local(frame, position)))
+    return replayed._replace(rejects=state.rejects)
+
+
 def predict(params, state: OnlineState, flags=None) -> Output:
-    """The look-ahead from the carried state (which it does not change); zeros while it holds no frame."""
+    """The look-ahead from the carried state (which it does not change); zeros while it holds no frame (a model in
+    the throw's own frame: fewer than ``canonical_frames``)."""
     cfg = state.config
     h = cfg.horizon
     dtype = state.t.dtype
@@ -248,11 +277,15 @@ def predict(params, state: OnlineState, flags=None) -> Output:
         mean, cov = nae_df.predict_from(params, cfg.model.filter, belief, forced, 0, dts, h, cfg.unroll,
                                         cfg.parallel_filter)
         now, now_cov = state.belief
+    if cfg.model.canonical_frames > 0:  # back into the room
+        now, mean = throw_frame.state_to_world(state.frame, now), throw_frame.state_to_world(state.frame, mean)
+        if cov is not None:
+            now_cov, cov = throw_frame.cov_to_world(state.frame, now_cov), throw_frame.cov_to_world(state.frame, cov)
     t_now = state.t[-1]
     times = t_now + cfg.dt * jnp.arange(1, h + 1, dtype=dtype)
     crossing = intercept.first_crossing(state.workspace, jnp.concatenate([t_now[None], times]),
                                         jnp.concatenate([now[None, :3], mean[:, :3]]))
-    have = state.frames > 0
+    have = state.frames >= max(1, cfg.model.canonical_frames)
     out = Output(jnp.zeros((), jnp.int32), t_now, now, now_cov, times, mean, cov, crossing)
     out = _where(have, out, jax.tree.map(jnp.zeros_like, out))
     flags = jnp.zeros((), jnp.int32) if flags is None else flags
@@ -282,7 +315,11 @@ def step(params, state: OnlineState, frame: Frame) -> tuple[OnlineState, Output]
         r = state.rotation
     t = jnp.where(finite, t, 0.0)
     p = jnp.where(finite, p, 0.0)
-    size = jnp.sqrt(jnp.sum(p**2))
+    n = cfg.model.canonical_frames
+    room = p  # the checks of size read the room's position; the jumps, the window's frame
+    if n > 0:
+        p = jnp.where(state.frames >= n, throw_frame.to_local(state.frame, p), p)
+    size = jnp.sqrt(jnp.sum(room**2))
     too_far = size > cfg.max_abs_position
     millimetres = too_far & (size <= 1000.0 * cfg.max_abs_position)
     too_late = jnp.abs(t) > cfg.max_abs_time
@@ -300,7 +337,9 @@ def step(params, state: OnlineState, frame: Frame) -> tuple[OnlineState, Output]
 
     fresh = init(params, cfg, state.workspace)
     base = _where(reset, fresh, state)
-    new = _where(accept, _fuse(params, base, t, p, r), state)
+    new = _where(accept, _fuse(params, base, t, jnp.where(reset, room, p), r), state)
+    if n > 0:  # the throw's n-th frame: its frame is known now
+        new = jax.lax.cond(accept & (base.frames == n - 1), lambda s: _replay(params, s), lambda s: s, new)
     rejects = jnp.where(accept, 0, jnp.where(good & jump, state.rejects + 1, state.rejects))
     new = new._replace(rejects=rejects.astype(jnp.int32))
 

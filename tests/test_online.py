@@ -15,11 +15,12 @@ DT = 1 / 120
 
 
 def _small_model(kind: str, seed: int = 0, measured_start: bool = False, dtype=jnp.float64, start_window: int = 0,
-                 aligned: bool = True, orientation: bool = False):
+                 aligned: bool = True, orientation: bool = False, canonical_frames: int = 0):
     """A random NAE / NAE-DF (width 16, 2 layers) with a realistic normaliser, in ``dtype`` (``orientation``: its
     encoder reads the orientation)."""
     config = predictors.ModelConfig(model=kind, width=16, layers=2, measured_start=measured_start,
                                     start_window=start_window, orientation_input=orientation,
+                                    canonical_frames=canonical_frames,
                                     filter=nae_df.FilterConfig(aligned_acceleration=aligned))
     norm = nae.Normalizer(jnp.array([0, 1.2, -1, 0, 0, 3, 0, -9, 0.0]), jnp.array([0.5, 0.3, 1, 1, 2, 2, 3, 3, 3.0]))
     params = predictors.init_params(config, jax.random.PRNGKey(seed), norm)
@@ -78,6 +79,52 @@ def test_stream_equals_offline_predictor_float64(kind, measured_start, start_win
             v, a = np.asarray(outs.state[:, 3:6]), np.asarray(outs.mean[:, 0, 6:9])
             np.testing.assert_allclose(outs.mean[:, 0, :3], start + v * DT + 0.5 * a * DT**2, atol=1e-12)
             assert np.max(np.abs(np.asarray(outs.state[:, :3]) - np.asarray(p))) > 1e-4  # the two differ
+
+
+@pytest.mark.parametrize("kind", ["nae", "nae_df"])
+def test_stream_in_the_throws_own_frame_equals_offline_float64(kind):
+    """A model in the throw's own frame (canonical_frames = 9): no estimate for frames 0..7, then, after the replay
+    at frame 8, the offline predictor on frames 0..k, in the room's frame; the second of two throws in one stream
+    (another place, the other way along z) gets a frame of its own."""
+    from jaxnae.augment import rotation_about_y
+
+    with jax.enable_x64(True):
+        params, config = _small_model(kind, start_window=8, canonical_frames=9)
+        t1, p1 = _throw(seed=3)
+        t2, p2 = _throw(seed=4)
+        p2 = p2 @ np.asarray(rotation_about_y(2.8)).T + np.array([1.5, 0.0, -2.0])
+        t2 = t2 + t1[-1] + 1.0  # a gap longer than max_gap: a new throw
+        t, p = jnp.asarray(np.concatenate([t1, t2])), jnp.asarray(np.concatenate([p1, p2]))
+        horizon = 20
+        cfg = online.OnlineConfig(model=config, horizon=horizon)
+        _, outs = jax.jit(online.run_stream)(params, online.init(params, cfg), online.Frame(t, p))
+        flags = np.asarray(outs.flags)
+        assert np.all(flags & online.ACCEPTED)
+        n1 = len(t1)
+        assert np.flatnonzero(flags & online.RESET).tolist() == [n1]
+        for start, (tt, pp) in ((0, (t1, p1)), (n1, (t2, p2))):
+            part = slice(start, start + len(tt))
+            f, mean = flags[part], np.asarray(outs.mean[part])
+            assert np.all(f[:8] & online.NO_ESTIMATE) and not np.any(f[8:] & online.NO_ESTIMATE)
+            assert np.all(mean[:8] == 0)
+            ref = _offline(params, config, jnp.asarray(tt - tt[0]), jnp.asarray(pp), horizon)
+            want = ref if kind == "nae" else ref.mean
+            np.testing.assert_allclose(mean[8:], np.asarray(want)[8:], rtol=0, atol=1e-9)
+            if kind == "nae_df":
+                np.testing.assert_allclose(outs.cov[part][8:], ref.cov[8:], rtol=1e-9, atol=1e-14)
+        # the same weights in the room's frame predict otherwise: the frame is used
+        room = online.OnlineConfig(model=config._replace(canonical_frames=0), horizon=horizon)
+        _, plain = jax.jit(online.run_stream)(params, online.init(params, room), online.Frame(t, p))
+        assert np.max(np.abs(np.asarray(plain.mean[8:n1]) - np.asarray(outs.mean[8:n1]))) > 1e-3
+
+
+def test_stream_refuses_a_frame_it_cannot_replay():
+    params, config = _small_model("nae", canonical_frames=16, dtype=jnp.float32)
+    with pytest.raises(ValueError, match="canonical_frames = 16: .* causal_window = 15"):
+        online.init(params, config)
+    params, config = _small_model("nae", canonical_frames=9, orientation=True, dtype=jnp.float32)
+    with pytest.raises(ValueError, match="canonical_frames = 9 with orientation_input"):
+        online.init(params, config)
 
 
 @pytest.mark.parametrize("kind", ["nae", "nae_df"])

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from drag_flights import drag_flight, random_throw
 
-from jaxnae import data, online, predictors, throw_frame, train
+from jaxnae import data, predictors, throw_frame, train
 from jaxnae.augment import rotation_about_y
 
 DT = 1 / 120
@@ -149,10 +149,6 @@ def test_settings_that_do_not_go_with_the_frame_are_refused():
     with pytest.raises(ValueError, match="max_angle = 3.14159 with canonical_frames = 9"):
         train.check_config(train.Config(canonical_frames=9))
     train.check_config(train.Config(canonical_frames=9, max_angle=0.1, shift_xz=0.1))
-    config = predictors.ModelConfig(model="nae", width=16, layers=1, canonical_frames=9)
-    params = predictors.init_params(config, jax.random.PRNGKey(0), predictors.nae.Normalizer(jnp.zeros(9), jnp.ones(9)))
-    with pytest.raises(ValueError, match="canonical_frames = 9: .* not supported on a live stream"):
-        online.init(params, config)
 
 
 def test_files_from_before_the_frame_load_in_the_room_frame():
