@@ -14,6 +14,8 @@
 # STOP: the trainer's --stop-epoch (none by default): every run stops cleanly after that epoch of its schedule,
 # so a schedule stretched on resume (a later call with a larger EPOCHS) repeats exactly.
 # EVAL: the trainer's --eval-every (10 by default); it changes which epochs are validated, not the training.
+# FLAGS: more trainer flags for every run, TAG a suffix for their folders (session 54's runs in each throw's own frame:
+# FLAGS="--canonical-frames 9 --max-angle 0.1 --shift-xz 0.1" TAG=_c9).
 # UNROLL: the trainer's --unroll (frames per scan iteration; 1 by default). On one H200, 8 ran a Banana epoch
 # 1.8x faster than 1 and compiled 2-3x longer (session 40, benchmarks/results/session40_unroll_gpu/).
 source benchmarks/device/setup.sh
@@ -30,6 +32,7 @@ for r in $RUNS; do
   tag=${seed//,/-}
   if [ $model = nae_df ]; then name=wf1_${obj}_s$tag; extra="--w-filter 1.0"; else name=nae_${obj}_s$tag; extra=""; fi
   [ -n "$w" ] && name=${name}_w$w && extra="$extra --start-window $w"
+  name=$name${TAG:-}; extra="$extra ${FLAGS:-}"
   resume=""; [ -n "$(find $R/$name -name last.npz 2>/dev/null)" ] && resume="--resume"
   if [ "$tag" = "$seed" ]; then seeds="--seed $seed"; else seeds="--seeds $seed"; fi
   names="$names $name"
