@@ -110,6 +110,14 @@ def x64():
         yield
 
 
+def dot_precisions(fn, *args) -> list:
+    """The precision of every dot product in ``fn(*args)``'s program, traced under a low default matmul precision
+    (which a GPU's TF32 default reads as): a product that pins its own precision says HIGHEST there."""
+    with jax.default_matmul_precision("bfloat16"):
+        jaxpr = jax.make_jaxpr(fn)(*args).jaxpr
+    return [eqn.params["precision"] for eqn in jaxpr_eqns(jaxpr) if eqn.primitive.name == "dot_general"]
+
+
 def jaxpr_eqns(jaxpr):
     """Every equation of ``jaxpr`` and of the jaxprs nested in it (jitted, vmapped and scanned bodies)."""
     for eqn in jaxpr.eqns:

@@ -1,10 +1,10 @@
 """A throw's own frame (jaxnae.throw_frame) and the models that see throws in it (ModelConfig.canonical_frames)."""
 
 import jax
-import jax.extend
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import dot_precisions
 from drag_flights import drag_flight, random_throw
 
 from jaxnae import data, predictors, throw_frame, train
@@ -189,23 +189,13 @@ def test_the_frame_keeps_full_precision_under_a_low_default():
     t, p = jnp.asarray(t, jnp.float32), jnp.asarray(p, jnp.float32)
     config = predictors.ModelConfig(canonical_frames=9)
 
-    def dots(fn):
-        def walk(jaxpr):
-            for eqn in jaxpr.eqns:
-                if eqn.primitive.name == "dot_general":
-                    yield eqn.params["precision"]
-                for sub in jax.extend.core.jaxprs_in_params(eqn.params):
-                    yield from walk(sub)
-        with jax.default_matmul_precision("bfloat16"):
-            return list(walk(jax.make_jaxpr(fn)().jaxpr))
-
     def there_and_back():
         frame, local, rotation = predictors.in_throw_frame(config, t, p, jnp.ones(20), jnp.eye(3)[None].repeat(20, 0))
         state = jnp.concatenate([local, local, local], axis=1)
         return throw_frame.state_to_world(frame, state), throw_frame.cov_to_world(frame, jnp.eye(9)[None]), rotation
 
     highest = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
-    got = dots(there_and_back)
+    got = dot_precisions(there_and_back)
     assert len(got) >= 5 and all(g == highest for g in got), got
     # the check can fail: a product left at the default does not say HIGHEST
-    assert dots(lambda: throw_frame.fit(t, p, jnp.ones(20), 9).rotation @ p[0])[-1] != highest
+    assert dot_precisions(lambda: throw_frame.fit(t, p, jnp.ones(20), 9).rotation @ p[0])[-1] != highest

@@ -1,11 +1,11 @@
 """sims.ur5: the MJCF compiles (MuJoCo C and MJX), our DH forward kinematics equals MuJoCo's site poses,
 the published zero pose, and IK <-> FK round trips on random reachable poses."""
 import jax
-import jax.extend
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from conftest import dot_precisions
 
 from sims import ur5
 
@@ -134,22 +134,12 @@ def test_kinematics_keep_full_precision_under_a_low_default():
     q = jnp.asarray(np.random.default_rng().uniform(-1, 1, 6), jnp.float32)
     centre, axis = jnp.array([0.5, 0.1, 1.2]), jnp.array([0.0, 0.0, 1.0])
 
-    def dots(fn, x):
-        def walk(jaxpr):
-            for eqn in jaxpr.eqns:
-                if eqn.primitive.name == "dot_general":
-                    yield eqn.params["precision"]
-                for sub in jax.extend.core.jaxprs_in_params(eqn.params):
-                    yield from walk(sub)
-        with jax.default_matmul_precision("bfloat16"):
-            return list(walk(jax.make_jaxpr(fn)(x).jaxpr))
-
     highest = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
     for fn in (lambda q: ur5.fk(q, ARM), lambda q: ur5.ik(q, centre, axis, ARM, iters=2)):
-        got = dots(fn, q)
+        got = dot_precisions(fn, q)
         assert got and all(p == highest for p in got), got
     # the check can fail: a product left at the default does not say HIGHEST
-    assert dots(lambda q: ur5.fk(q, ARM)[:3, :3] @ q[:3], q)[-1] != highest
+    assert dot_precisions(lambda q: ur5.fk(q, ARM)[:3, :3] @ q[:3], q)[-1] != highest
 
 
 def test_basket_depth_moves_the_rim_and_the_catch_point():
