@@ -135,11 +135,12 @@ def write_rows(path: str, rows: list, meta: dict, markdown, complete: bool = Fal
     return result
 
 
-def online_setup(model: str, batch: int, device: str, unroll: int = 1, parallel_filter: bool = False):
+def online_setup(model: str, batch: int, device: str, unroll: int = 1, parallel_filter: bool = False,
+                 checkpoints: str = CHECKPOINTS):
     """What :func:`jax_rows` times: (params, state, jitted step, jitted look-ahead, frames of one throw), the
-    shipped Banana file of ``model`` on ``device``, ``batch`` objects (1: unbatched); ``unroll`` and
-    ``parallel_filter`` as in :class:`jaxnae.online.OnlineConfig`."""
-    params, mconfig, _ = train.load_params(os.path.join(CHECKPOINTS, model, "Banana.npz"))
+    Banana file of ``model`` in ``checkpoints`` (the shipped ones by default) on ``device``, ``batch`` objects
+    (1: unbatched); ``unroll`` and ``parallel_filter`` as in :class:`jaxnae.online.OnlineConfig`."""
+    params, mconfig, _ = train.load_params(os.path.join(checkpoints, model, "Banana.npz"))
     dev = jax.devices(device)[0]
     params = jax.device_put(params, dev)
     cfg = online.OnlineConfig(model=mconfig, horizon=HORIZON, unroll=unroll, parallel_filter=parallel_filter)
@@ -162,8 +163,8 @@ def online_setup(model: str, batch: int, device: str, unroll: int = 1, parallel_
 
 
 def jax_rows(model: str, batch: int, device: str, warmup: int, calls: int, budget_s: float,
-             rollout: bool = True, unroll: int = 1) -> list:
-    params, state, step, roll, frames = online_setup(model, batch, device, unroll)
+             rollout: bool = True, unroll: int = 1, checkpoints: str = CHECKPOINTS) -> list:
+    params, state, step, roll, frames = online_setup(model, batch, device, unroll, checkpoints=checkpoints)
     n = len(frames)
     dev = jax.devices(device)[0]
     box = {"state": state}
@@ -332,9 +333,9 @@ def measure_machine(device: str) -> dict:
     return {"bandwidth_GBps": bw / 1e9, "peak_GFLOPs": peak / 1e9, "how": how}
 
 
-def floor_rows(model: str, batch: int, device: str, machine: dict) -> list:
+def floor_rows(model: str, batch: int, device: str, machine: dict, checkpoints: str = CHECKPOINTS) -> list:
     """Weight bytes and FLOPs of one online step (1 + H - 1 = H LSTM steps), over bandwidth and peak."""
-    params, _, _ = train.load_params(os.path.join(CHECKPOINTS, model, "Banana.npz"))
+    params, _, _ = train.load_params(os.path.join(checkpoints, model, "Banana.npz"))
     inner = predictors.inner_nae(params)
     lstm_w = sum(c.weight.size + c.bias.size for c in inner.lstm.layers)
     is_df = evaluate.LEARNED[model][0] == "nae_df"
@@ -398,6 +399,9 @@ def main(argv=None) -> int:
     ap.add_argument("--unroll", default="1",
                     help="comma list of look-ahead steps per scan iteration (online.OnlineConfig.unroll): one set of "
                          "jaxnae rows per value, side by side in the run (default 1)")
+    ap.add_argument("--checkpoints", default=CHECKPOINTS,
+                    help="folder of <method>/Banana.npz files to time (default: the shipped checkpoints/); the torch "
+                         "row always reads the shipped NAE")
     ap.add_argument("--no-torch", action="store_true")
     ap.add_argument("--torch-threads", type=int, default=1,
                     help="CPU threads for torch (default 1: on the shared 2-core machine 2 threads ran 15x slower)")
@@ -414,6 +418,9 @@ def main(argv=None) -> int:
     warmup = args.warmup if args.warmup is not None else (10 if args.quick else 50)
     meta.update(python=platform.python_version(), load_before=[round(x, 2) for x in os.getloadavg()])
     meta["machine_measured"] = measure_machine(device)
+    meta["checkpoints"] = os.path.abspath(args.checkpoints)
+    meta["canonical_frames"] = {m: train.load_params(os.path.join(args.checkpoints, m, "Banana.npz"))[1].canonical_frames
+                                for m in args.models}
     rows = []
 
     def save(complete: bool) -> dict:
@@ -425,8 +432,8 @@ def main(argv=None) -> int:
         for model in args.models:
             for unroll in unrolls:
                 rows += jax_rows(model, batch, device, warmup, calls, budget, rollout=not args.quick or batch == 1,
-                                 unroll=unroll)
-            rows += floor_rows(model, batch, device, meta["machine_measured"])
+                                 unroll=unroll, checkpoints=args.checkpoints)
+            rows += floor_rows(model, batch, device, meta["machine_measured"], args.checkpoints)
             print(json.dumps(rows[-2 * len(unrolls) - 2:]), flush=True)
             save(False)
         if not args.no_torch and (batch == 1 or not args.quick):

@@ -5,6 +5,7 @@ a benchmark, not a test); only that every row the contract names is there, finit
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 
@@ -80,10 +81,11 @@ def test_latency_keeps_the_rows_measured_before_a_stop(tmp_path, monkeypatch):
     timing that raises) leaves the first group's rows, marked incomplete; an unstopped run ends complete."""
     from benchmarks import latency
 
-    calls = []
+    calls, read = [], []
 
-    def fake_rows(model, batch, device, warmup, n_calls, budget, rollout=True, unroll=1):
+    def fake_rows(model, batch, device, warmup, n_calls, budget, rollout=True, unroll=1, checkpoints=None):
         calls.append(model)
+        read.append(checkpoints)
         if len(calls) == 2 and stop:
             raise KeyboardInterrupt("time box")
         return [{"impl": "jaxnae", "model": model, "part": "step", "device": device, "batch": batch,
@@ -108,6 +110,17 @@ def test_latency_keeps_the_rows_measured_before_a_stop(tmp_path, monkeypatch):
     assert done["complete"] is True and [r["model"] for r in done["rows"]] == ["nae", "nae_df"]
     latency.main(args + ["--models", "nae_orientation", "nae"])
     assert [r["model"] for r in json.loads(out.read_text())["rows"]] == ["nae_orientation", "nae"]
+    assert set(read) == {latency.CHECKPOINTS}
+    # --checkpoints: another folder's files are timed, and the meta says which and whether in a throw's own frame
+    other = tmp_path / "other"
+    (other / "nae_df").mkdir(parents=True)
+    shutil.copy(os.path.join(latency.CHECKPOINTS, "nae_df", "Banana.npz"), other / "nae_df" / "Banana.npz")
+    read[:] = []
+    latency.main(args + ["--models", "nae_df", "--checkpoints", str(other)])
+    meta = json.loads(out.read_text())["meta"]
+    assert read == [str(other)] and meta["checkpoints"] == str(other)
+    shipped = latency.train.load_params(os.path.join(latency.CHECKPOINTS, "nae_df", "Banana.npz"))[1]
+    assert meta["canonical_frames"] == {"nae_df": shipped.canonical_frames}
     with pytest.raises(SystemExit):
         latency.main(args + ["--models", "newton"])  # not a learned method
     latency.main(args + ["--models", "nae", "--unroll", "1,8"])  # one set of rows per unroll, side by side
