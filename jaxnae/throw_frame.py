@@ -43,15 +43,18 @@ class ThrowFrame(NamedTuple):
 def fit(t, position, mask, frames: int) -> ThrowFrame:
     """The frame of one throw from its first ``frames`` recorded frames (t [T] s, position [T, 3] m, mask [T]).
 
-    Needs at least two recorded frames among them; a throw without horizontal motion (vertical) keeps the
-    room's axes."""
+    A heading needs two recorded frames among them: with fewer (one frame, or none), and for a throw without
+    horizontal motion (vertical), the frame keeps the room's axes, never NaN."""
     n = min(frames, t.shape[0])
     w = mask[:n]
     tc = t[:n] - t[0]
-    t_mean = jnp.sum(w * tc) / jnp.sum(w)
-    p_mean = jnp.sum(w[:, None] * position[:n], axis=0) / jnp.sum(w)
+    count = jnp.sum(w)
+    t_mean = jnp.sum(w * tc) / jnp.where(count > 0, count, 1.0)
+    p_mean = jnp.sum(w[:, None] * position[:n], axis=0) / jnp.where(count > 0, count, 1.0)
     dt = tc - t_mean
-    velocity = jnp.sum((w * dt)[:, None] * (position[:n] - p_mean), axis=0) / jnp.sum(w * dt**2)
+    spread = jnp.sum(w * dt**2)  # 0 with fewer than two recorded frames
+    velocity = jnp.where(spread > 0, jnp.sum((w * dt)[:, None] * (position[:n] - p_mean), axis=0)
+                         / jnp.where(spread > 0, spread, 1.0), 0.0)
     heading = jnp.arctan2(velocity[0], velocity[2])  # 0 (room axes) for a vertical throw
     origin = position[0] * jnp.array([1.0, 0.0, 1.0], position.dtype)
     return ThrowFrame(rotation_about_y(heading).astype(position.dtype), origin)

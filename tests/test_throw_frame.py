@@ -52,6 +52,24 @@ def test_frame_is_the_least_squares_heading_of_the_first_frames(observed):
         assert np.abs(np.asarray(frame.rotation) - two).max() > 1e-3
 
 
+def test_with_fewer_than_two_frames_the_frame_keeps_the_rooms_axes():
+    """One recorded frame (or none) gives no heading: the room's axes, no NaN, in the frame and in the gradient;
+    and the offline predictor of a canonical NAE-DF that has seen one frame predicts finite states."""
+    (t, p), = _throws(seed=12, n=1, frames=20)
+    t, p = jnp.asarray(t, jnp.float32), jnp.asarray(p, jnp.float32)
+    for observed in (1, 0):
+        mask = (jnp.arange(20) < observed).astype(jnp.float32)
+        frame = throw_frame.fit(t, p, mask, 9)
+        np.testing.assert_array_equal(frame.rotation, np.eye(3))
+        np.testing.assert_array_equal(frame.origin, np.asarray(p[0]) * np.array([1, 0, 1]))
+        grad = jax.grad(lambda q: jnp.sum(throw_frame.fit(t, q, mask, 9).rotation))(p)
+        assert np.all(np.isfinite(np.asarray(grad)))
+    config = predictors.ModelConfig(model="nae_df", width=16, layers=1, start_window=8, canonical_frames=9)
+    params = predictors.init_params(config, jax.random.PRNGKey(2), predictors.nae.Normalizer(jnp.zeros(9), jnp.ones(9)))
+    mean, cov = predictors.nae_df_trajectory(params, config, t, p, (jnp.arange(20) < 1).astype(jnp.float32), 10)
+    assert np.all(np.isfinite(np.asarray(mean))) and np.all(np.isfinite(np.asarray(cov)))
+
+
 def test_states_and_covariances_go_back_to_the_room():
     rng = np.random.default_rng(3)
     frame = throw_frame.ThrowFrame(rotation_about_y(jnp.float32(rng.uniform(-3, 3))),
