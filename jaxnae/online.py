@@ -246,19 +246,21 @@ def _fuse(params, state: OnlineState, t, position, rotation) -> OnlineState:
                           forced=nae.Rollout(next_state, hidden, carry, start), belief=belief)
 
 
-def _replay(params, state: OnlineState) -> OnlineState:
-    """The state of a throw that has just reached ``canonical_frames`` = n frames (kept in the room's frame): its
-    frame fitted to them, and the n frames fused again in it from a fresh state."""
+def _replay(params, state: OnlineState, now) -> OnlineState:
+    """``state`` itself, or where ``now`` (the throw has just reached ``canonical_frames`` = n frames, kept in the
+    room's frame) the state with the throw's frame fitted to them and the n frames fused again in it from a fresh
+    state.
+
+    The fuse steps run in a loop of n trips if ``now``, else none: under ``vmap`` a batch then pays them only on a
+    step where some object is at its n-th frame (a ``lax.cond`` would become a select that runs them every step)."""
     n = state.config.model.canonical_frames
     t, position, weight = state.t[-n:], state.position[-n:], state.weight[-n:]
     frame = throw_frame.fit(t, position, weight, n)
     fresh = init(params, state.config, state.workspace)._replace(frame=frame)
-
-    def fuse(s, x):
-        return _fuse(params, s, x[0], x[1], s.rotation), None
-
-    replayed, _ = jax.lax.scan(fuse, fresh, (t, throw_frame.to_local(frame, position)))
-    return replayed._replace(rejects=state.rejects)
+    local = throw_frame.to_local(frame, position)
+    replayed = jax.lax.fori_loop(0, jnp.where(now, n, 0),
+                                 lambda i, s: _fuse(params, s, t[i], local[i], s.rotation), fresh)
+    return _where(now, replayed._replace(rejects=state.rejects), state)
 
 
 def predict(params, state: OnlineState, flags=None) -> Output:
@@ -339,7 +341,7 @@ def step(params, state: OnlineState, frame: Frame) -> tuple[OnlineState, Output]
     base = _where(reset, fresh, state)
     new = _where(accept, _fuse(params, base, t, jnp.where(reset, room, p), r), state)
     if n > 0:  # the throw's n-th frame: its frame is known now
-        new = jax.lax.cond(accept & (base.frames == n - 1), lambda s: _replay(params, s), lambda s: s, new)
+        new = _replay(params, new, accept & (base.frames == n - 1))
     rejects = jnp.where(accept, 0, jnp.where(good & jump, state.rejects + 1, state.rejects))
     new = new._replace(rejects=rejects.astype(jnp.int32))
 

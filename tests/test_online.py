@@ -190,9 +190,11 @@ def test_shipped_checkpoint_matches_offline_float32(shipped):
     t, p = (jnp.asarray(a, jnp.float32) for a in _throw(n=40, seed=3))
     _, outs = stream(params, online.init(params, cfg), online.Frame(t, p))
     ref = _offline(params, config, t, p, 120)
-    err = np.abs(np.asarray(outs.mean) - np.asarray(ref.mean))
+    first = max(config.canonical_frames - 1, 0)  # a model in the throw's own frame estimates from its n-th frame
+    assert not np.any(np.asarray(outs.flags)[first:] & online.NO_ESTIMATE)
+    err = np.abs(np.asarray(outs.mean) - np.asarray(ref.mean))[first:]
     assert err[..., :3].max() < 2e-3 and err[:, :12, :3].max() < 2e-4  # float32 rounding through a 1 s rollout
-    rel = np.abs(np.asarray(outs.cov) - np.asarray(ref.cov)).max() / np.abs(np.asarray(ref.cov)).max()
+    rel = np.abs(np.asarray(outs.cov) - np.asarray(ref.cov))[first:].max() / np.abs(np.asarray(ref.cov)).max()
     assert rel < 1e-3
     assert np.all(np.isfinite(np.asarray(outs.mean)))
 
@@ -213,6 +215,28 @@ def test_batch_of_streams_equals_each_stream(shipped):
         np.testing.assert_allclose(outs.cov[i], out_i.cov, rtol=1e-4, atol=1e-6 * float(jnp.abs(out_i.cov).max()))
         np.testing.assert_array_equal(outs.crossing.index[i], out_i.crossing.index)
     assert len(set(np.asarray(outs.crossing.index[:, 15]).tolist())) > 1  # the three workspaces differ
+
+
+def test_batch_of_streams_reaching_their_frame_at_different_steps(shipped):
+    """vmap over objects whose throws begin at different steps (object i's stream opens with 3 i unreadable
+    frames), so that a model in the throw's own frame replays each at its own step: each object's own stream."""
+    params, config, cfg, _, stream, _ = shipped
+    n, lead = 30, (0, 3, 6)
+    t = np.full((3, n), np.nan, np.float32)
+    p = np.full((3, n, 3), np.nan, np.float32)
+    for i, k in enumerate(lead):
+        a, b = _throw(n=n - k, seed=10 + i)
+        t[i, k:], p[i, k:] = a, b
+    t, p = jnp.asarray(t), jnp.asarray(p)
+    states = jax.vmap(lambda _: online.init(params, cfg))(jnp.arange(3))
+    _, outs = jax.jit(jax.vmap(online.run_stream, in_axes=(None, 0, 0)))(params, states, online.Frame(t, p))
+    first = np.asarray(lead) + max(config.canonical_frames - 1, 0)
+    for i in range(3):
+        _, out_i = stream(params, online.init(params, cfg), online.Frame(t[i], p[i]))
+        np.testing.assert_array_equal(outs.flags[i], out_i.flags)
+        assert not np.any(np.asarray(out_i.flags)[first[i]:] & online.NO_ESTIMATE)
+        np.testing.assert_allclose(outs.mean[i], out_i.mean, rtol=1e-5, atol=2e-5)
+        np.testing.assert_allclose(outs.cov[i], out_i.cov, rtol=1e-4, atol=1e-6 * float(jnp.abs(out_i.cov).max()))
 
 
 def _faulty_stream(seed=0):
@@ -284,8 +308,10 @@ def _apply_faults(t, p, faults):
 
 
 def _reference_flags(ts, ps, cfg: online.OnlineConfig):
-    """The documented rules in plain Python, float64."""
-    flags, have, rejects, t_last, p_last = [], False, 0, None, None
+    """The documented rules in plain Python, float64 (a model in the throw's own frame estimates from the throw's
+    ``canonical_frames``-th accepted frame on)."""
+    flags, have, rejects, t_last, p_last, count = [], False, 0, None, None, 0
+    needed = max(1, cfg.model.canonical_frames)
     for t, p in zip(ts.astype(np.float64), ps.astype(np.float64)):
         f, accept = 0, False
         if not (np.isfinite(t) and np.all(np.isfinite(p))):
@@ -313,8 +339,9 @@ def _reference_flags(ts, ps, cfg: online.OnlineConfig):
                     f |= online.DROPPED
         if accept:
             f |= online.ACCEPTED
+            count = 1 if f & online.RESET else count + 1
             have, rejects, t_last, p_last = True, 0, t, p
-        flags.append(f | (0 if have else online.NO_ESTIMATE))
+        flags.append(f | (0 if count >= needed else online.NO_ESTIMATE))
     return np.array(flags)
 
 
