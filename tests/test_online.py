@@ -200,43 +200,29 @@ def test_shipped_checkpoint_matches_offline_float32(shipped):
 
 
 def test_batch_of_streams_equals_each_stream(shipped):
-    """vmap over objects (each with its own workspace) gives each object's own stream."""
-    params, _, cfg, _, stream, _ = shipped
+    """vmap over objects (each with its own workspace) gives each object's own stream; object i's stream opens
+    with 3 i unreadable frames, so its throw begins (and a model in the throw's own frame replays) at its own step."""
+    params, config, cfg, _, stream, _ = shipped
     throws = [_throw(seed=s) for s in range(3)]
-    t = jnp.asarray(np.stack([a for a, _ in throws]), jnp.float32)
-    p = jnp.asarray(np.stack([b for _, b in throws]), jnp.float32)
+    lead = np.array([0, 3, 6])
+    t = np.stack([a for a, _ in throws]).astype(np.float32)
+    p = np.stack([b for _, b in throws]).astype(np.float32)
+    for i, k in enumerate(lead):
+        t[i, :k], p[i, :k] = np.nan, np.nan
+    t, p = jnp.asarray(t), jnp.asarray(p)
     spheres = intercept.Sphere(p[:, -5], jnp.array([0.05, 0.1, 0.2], jnp.float32))
     states = jax.vmap(lambda ws: online.init(params, cfg, ws))(spheres)
     _, outs = jax.jit(jax.vmap(online.run_stream, in_axes=(None, 0, 0)))(params, states, online.Frame(t, p))
+    first = lead + max(config.canonical_frames - 1, 0)
     for i in range(3):
         state_i = online.init(params, cfg, intercept.Sphere(spheres.center[i], spheres.radius[i]))
         _, out_i = stream(params, state_i, online.Frame(t[i], p[i]))
-        np.testing.assert_allclose(outs.mean[i], out_i.mean, rtol=1e-5, atol=2e-5)
-        np.testing.assert_allclose(outs.cov[i], out_i.cov, rtol=1e-4, atol=1e-6 * float(jnp.abs(out_i.cov).max()))
-        np.testing.assert_array_equal(outs.crossing.index[i], out_i.crossing.index)
-    assert len(set(np.asarray(outs.crossing.index[:, 15]).tolist())) > 1  # the three workspaces differ
-
-
-def test_batch_of_streams_reaching_their_frame_at_different_steps(shipped):
-    """vmap over objects whose throws begin at different steps (object i's stream opens with 3 i unreadable
-    frames), so that a model in the throw's own frame replays each at its own step: each object's own stream."""
-    params, config, cfg, _, stream, _ = shipped
-    n, lead = 30, (0, 3, 6)
-    t = np.full((3, n), np.nan, np.float32)
-    p = np.full((3, n, 3), np.nan, np.float32)
-    for i, k in enumerate(lead):
-        a, b = _throw(n=n - k, seed=10 + i)
-        t[i, k:], p[i, k:] = a, b
-    t, p = jnp.asarray(t), jnp.asarray(p)
-    states = jax.vmap(lambda _: online.init(params, cfg))(jnp.arange(3))
-    _, outs = jax.jit(jax.vmap(online.run_stream, in_axes=(None, 0, 0)))(params, states, online.Frame(t, p))
-    first = np.asarray(lead) + max(config.canonical_frames - 1, 0)
-    for i in range(3):
-        _, out_i = stream(params, online.init(params, cfg), online.Frame(t[i], p[i]))
         np.testing.assert_array_equal(outs.flags[i], out_i.flags)
         assert not np.any(np.asarray(out_i.flags)[first[i]:] & online.NO_ESTIMATE)
         np.testing.assert_allclose(outs.mean[i], out_i.mean, rtol=1e-5, atol=2e-5)
         np.testing.assert_allclose(outs.cov[i], out_i.cov, rtol=1e-4, atol=1e-6 * float(jnp.abs(out_i.cov).max()))
+        np.testing.assert_array_equal(outs.crossing.index[i], out_i.crossing.index)
+    assert len(set(np.asarray(outs.crossing.index[:, 15]).tolist())) > 1  # the three workspaces differ
 
 
 def _faulty_stream(seed=0):
