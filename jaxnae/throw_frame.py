@@ -49,8 +49,9 @@ def fit(t, position, mask, frames: int) -> ThrowFrame:
     w = mask[:n]
     tc = t[:n] - t[0]
     count = jnp.sum(w)
-    t_mean = jnp.sum(w * tc) / jnp.where(count > 0, count, 1.0)
-    p_mean = jnp.sum(w[:, None] * position[:n], axis=0) / jnp.where(count > 0, count, 1.0)
+    count = jnp.where(count > 0, count, 1.0)  # no recorded frame: zeros below, not 0 / 0
+    t_mean = jnp.sum(w * tc) / count
+    p_mean = jnp.sum(w[:, None] * position[:n], axis=0) / count
     dt = tc - t_mean
     spread = jnp.sum(w * dt**2)  # 0 with fewer than two recorded frames
     velocity = jnp.where(spread > 0, jnp.sum((w * dt)[:, None] * (position[:n] - p_mean), axis=0)
