@@ -246,20 +246,19 @@ def _fuse(params, state: OnlineState, t, position, rotation) -> OnlineState:
                           forced=nae.Rollout(next_state, hidden, carry, start), belief=belief)
 
 
-def _replay(params, state: OnlineState, now) -> OnlineState:
+def _replay(params, state: OnlineState, fresh: OnlineState, now) -> OnlineState:
     """``state`` itself, or where ``now`` (the throw has just reached ``canonical_frames`` = n frames, kept in the
-    room's frame) the state with the throw's frame fitted to them and the n frames fused again in it from a fresh
-    state.
+    room's frame) the state with the throw's frame fitted to them and the n frames fused again in it from
+    ``fresh`` (:func:`init`'s state of the stream).
 
     The fuse steps run in a loop of n trips if ``now``, else none: under ``vmap`` a batch then pays them only on a
     step where some object is at its n-th frame (a ``lax.cond`` would become a select that runs them every step)."""
     n = state.config.model.canonical_frames
     t, position, weight = state.t[-n:], state.position[-n:], state.weight[-n:]
     frame = throw_frame.fit(t, position, weight, n)
-    fresh = init(params, state.config, state.workspace)._replace(frame=frame)
     local = throw_frame.to_local(frame, position)
     replayed = jax.lax.fori_loop(0, jnp.where(now, n, 0),
-                                 lambda i, s: _fuse(params, s, t[i], local[i], s.rotation), fresh)
+                                 lambda i, s: _fuse(params, s, t[i], local[i], s.rotation), fresh._replace(frame=frame))
     return _where(now, replayed._replace(rejects=state.rejects), state)
 
 
@@ -341,7 +340,7 @@ def step(params, state: OnlineState, frame: Frame) -> tuple[OnlineState, Output]
     base = _where(reset, fresh, state)
     new = _where(accept, _fuse(params, base, t, jnp.where(reset, room, p), r), state)
     if n > 0:  # the throw's n-th frame: its frame is known now
-        new = _replay(params, new, accept & (base.frames == n - 1))
+        new = _replay(params, new, fresh, accept & (base.frames == n - 1))
     rejects = jnp.where(accept, 0, jnp.where(good & jump, state.rejects + 1, state.rejects))
     new = new._replace(rejects=rejects.astype(jnp.int32))
 

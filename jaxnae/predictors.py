@@ -153,10 +153,14 @@ def _positions_to_world(frame, position):
     return position if frame is None else throw_frame.to_world(frame, position)
 
 
+def _states_to_world(frame, state):
+    return state if frame is None else throw_frame.state_to_world(frame, state)
+
+
 def _beliefs_to_world(frame, belief: kalman.Gaussian) -> kalman.Gaussian:
     if frame is None:
         return belief
-    return kalman.Gaussian(throw_frame.state_to_world(frame, belief.mean), throw_frame.cov_to_world(frame, belief.cov))
+    return kalman.Gaussian(_states_to_world(frame, belief.mean), throw_frame.cov_to_world(frame, belief.cov))
 
 
 def nae_goal_predictions(params: nae.NAEParams, config: ModelConfig, t, position, mask, length, rotation=None):
@@ -214,8 +218,7 @@ def nae_trajectory(params: nae.NAEParams, config: ModelConfig, t, position, mask
     inputs = states.causal_states(t, position, mask, config.causal_window)
     dts = _future_dts(t, k, dt)
     forced = forced_rollout(params, config, inputs, position, dts, rotation)
-    future = nae.rollout_from(params, forced, k, dts, horizon).state
-    return future if frame is None else throw_frame.state_to_world(frame, future)
+    return _states_to_world(frame, nae.rollout_from(params, forced, k, dts, horizon).state)
 
 
 def nae_df_trajectory(params: nae_df.NAEDFParams, config: ModelConfig, t, position, mask, horizon: int,
