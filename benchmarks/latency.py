@@ -17,7 +17,11 @@ look-ahead's steps per scan iteration, one set of rows per value of ``--unroll``
   ``torch.nonzero`` mask gather/scatter), the decoder over all outputs, ``torch.no_grad()``. The causal
   states are given precomputed (as that code reads them from preprocessed files), and the constant-acceleration
   step is vectorised (cumsum), so the torch row is charged less work than jaxnae's. There is no public PyTorch
-  NAE-DF, so no torch NAE-DF row.
+  NAE-DF, so no torch NAE-DF row. A model in the throw's own frame (``canonical_frames``) gets its history
+  turned into that frame beforehand, as the causal states are. ``meta["torch_vs_jaxnae_max_abs_m"]`` checks
+  that the two run the same network: torch's prediction, its physics started from jaxnae's p, v (the
+  known-acceleration start, ``start_window``; the public code starts from the last causal state) and turned
+  back into the room, against jaxnae's.
 - ``floor``: max(weight bytes read per step / measured memory bandwidth, FLOPs per step / measured peak), the
   physical floor if every LSTM step re-read its weights from memory and the arithmetic ran at the machine's
   measured matmul rate. Bandwidth: a large numpy (CPU) or jnp (GPU) array copy, 2 × bytes / time; peak: a
@@ -211,8 +215,11 @@ def torch_model(params):
     return encoder, lstm, decoder, mean, std
 
 
-def torch_predict(model, history, horizon: int, dt: float):
-    """The public NAE's prediction from ``history`` [b, k, 9] causal states: positions [b, horizon, 3]."""
+def torch_predict(model, history, horizon: int, dt: float, start=None):
+    """The public NAE's prediction from ``history`` [b, k, 9] causal states: positions [b, horizon, 3].
+
+    The physics steps start from the last causal state's p, v, as the public code's do, or from ``start``
+    [b, 6] (p, v) where given: jaxnae's start (``ModelConfig.start_window``), to compare the two networks."""
     import torch
 
     encoder, lstm, decoder, mean, std = model
@@ -234,7 +241,7 @@ def torch_predict(model, history, horizon: int, dt: float):
         decoder(out_tf)  # the public code decodes the teacher-forced outputs too
         hidden = torch.cat([out_tf[:, -1:, :], outs], dim=1)
         acc = (decoder(hidden) * std + mean)[..., 6:9]
-        last = history[:, -1]
+        last = history[:, -1] if start is None else start
         v = last[:, None, 3:6] + torch.cumsum(acc, dim=1) * dt
         v_prev = torch.cat([last[:, None, 3:6], v[:, :-1]], dim=1)
         return last[:, None, :3] + torch.cumsum(v_prev * dt + 0.5 * acc * dt**2, dim=1)
@@ -256,13 +263,21 @@ def torch_rows(batch: int, device: str, history: int, warmup: int, calls: int, b
     params, mconfig, _ = train.load_params(os.path.join(CHECKPOINTS, "nae", "Banana.npz"))
     model = torch_model(params)
     t, p = throw()
-    causal = np.asarray(states.causal_states(t, p, np.ones(len(t), np.float32), mconfig.causal_window))
+    mask = np.ones(len(t), np.float32)
+    # a model in the throw's own frame (ModelConfig.canonical_frames) reads the history in that frame; the
+    # frame is fixed by the first frames, so it is given precomputed, as the causal states are
+    frame, p_model, _ = predictors.in_throw_frame(mconfig, t, p, mask)
+    causal = np.asarray(states.causal_states(t, p_model, mask, mconfig.causal_window))
     if "torch_vs_jaxnae_max_abs_m" not in meta:  # the same architecture: same predictions as jaxnae
         out = online.predict(params, jax.jit(online.run_stream)(
             params, online.init(params, online.OnlineConfig(model=mconfig, horizon=HORIZON)),
             online.Frame(t[:history], p[:history]))[0])
-        ref = torch_predict(model, torch.tensor(causal[None, :history]), HORIZON, DT)
-        meta["torch_vs_jaxnae_max_abs_m"] = float(np.abs(ref[0].numpy() - np.asarray(out.mean[:, :3])).max())
+        forced = predictors.forced_rollout(params, mconfig, causal[:history], p_model[:history],
+                                           predictors.time_steps(t[:history], history))
+        start = torch.tensor(np.asarray(forced.start[history - 1, :6])[None])
+        ref = torch_predict(model, torch.tensor(causal[None, :history]), HORIZON, DT, start)
+        ref_room = np.asarray(predictors.positions_to_world(frame, jnp.asarray(ref[0].numpy())))
+        meta["torch_vs_jaxnae_max_abs_m"] = float(np.abs(ref_room - np.asarray(out.mean[:, :3])).max())
         meta["torch"] = (f"torch {torch.__version__}, " + (f"{torch.get_num_threads()} threads" if tdev == "cpu"
                          else torch.cuda.get_device_name()) + f", history {history} frames")
     model = tuple(m.to(tdev) for m in model)
@@ -375,7 +390,7 @@ def markdown(result: dict) -> str:
               + (f", in-cache bandwidth {m['machine_measured']['cache_bandwidth_GBps']:.1f} GB/s"
                  if "cache_bandwidth_GBps" in m["machine_measured"] else "")
               + f" ({m['machine_measured']['how']}). "
-              + (f"torch {m.get('torch')}; torch vs jaxnae predictions agree to "
+              + (f"torch {m.get('torch')}; torch vs jaxnae predictions (from jaxnae's start) agree to "
                  f"{m['torch_vs_jaxnae_max_abs_m']:.1e} m. " if "torch_vs_jaxnae_max_abs_m" in m
                  else "torch not run. ")
               + f"Load average before/after: {m['load_before']} / {m['load_after']}."]

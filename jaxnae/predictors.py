@@ -149,7 +149,8 @@ def _batch_in_throw_frame(frames: int, t, position, mask, rotation):
     return jax.vmap(lambda *a: in_throw_frame(config, *a)[1:])(t, position, mask, rotation)
 
 
-def _positions_to_world(frame, position):
+def positions_to_world(frame, position):
+    """Positions [..., 3] m as a model sees them → the room (the same where ``frame`` is None, the room's)."""
     return position if frame is None else throw_frame.to_world(frame, position)
 
 
@@ -171,7 +172,7 @@ def nae_goal_predictions(params: nae.NAEParams, config: ModelConfig, t, position
     forced = forced_rollout(params, config, inputs, position, dts, rotation)
     ks, valid = split_mask(t.shape[0], length)
     goal = jax.vmap(lambda k: nae.rollout_from(params, forced, k, dts).state[_goal_row(length, k), :3])(ks)
-    return jnp.where(valid[:, None], _positions_to_world(frame, goal), jnp.nan)
+    return jnp.where(valid[:, None], positions_to_world(frame, goal), jnp.nan)
 
 
 def nae_df_goal_beliefs(params: nae_df.NAEDFParams, config: ModelConfig, t, position, mask, length, rotation=None):
