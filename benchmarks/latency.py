@@ -297,24 +297,34 @@ def measure_machine(device: str) -> dict:
     """Memory bandwidth (GB/s, array copy) and float32 matmul rate (GFLOP/s) of this machine."""
     if device == "gpu":
         dev = jax.devices("gpu")[0]
-        x = jax.device_put(jnp.ones(256 * 2**20, jnp.float32), dev)  # 1 GiB
-        copy = jax.jit(lambda a: a + 1.0)
-        copy(x).block_until_ready()
-        t0 = time.perf_counter()
-        for _ in range(10):
-            y = copy(x)
-        y.block_until_ready()
-        bw = 2 * x.nbytes * 10 / (time.perf_counter() - t0)
+        # the add writes into its donated input: without donation every call allocates a fresh 1 GiB buffer, and
+        # with XLA_PYTHON_CLIENT_PREALLOCATE=false (the device scripts') that allocation, not the copy, was timed
+        # (320 GB/s on an H100 until session 57)
+        add = jax.jit(lambda a: a + 1.0, donate_argnums=0)
+        x = add(jax.device_put(jnp.ones(256 * 2**20, jnp.float32), dev))  # 1 GiB
+        x.block_until_ready()
+        best = np.inf
+        for _ in range(5):
+            t0 = time.perf_counter()
+            for _ in range(10):
+                x = add(x)
+            x.block_until_ready()
+            best = min(best, (time.perf_counter() - t0) / 10)
+        bw = 2 * x.nbytes / best
         n = 8192
         a = jax.device_put(jnp.ones((n, n), jnp.float32), dev)
         mm = jax.jit(lambda a: a @ a)
         mm(a).block_until_ready()
-        t0 = time.perf_counter()
-        for _ in range(10):
-            z = mm(a)
-        z.block_until_ready()
-        peak = 2 * n**3 * 10 / (time.perf_counter() - t0)
-        how = "jnp float32 matmul 8192² (default precision) and a 1 GiB jnp add, on the GPU"
+        best = np.inf
+        for _ in range(5):
+            t0 = time.perf_counter()
+            for _ in range(10):
+                z = mm(a)
+            z.block_until_ready()
+            best = min(best, (time.perf_counter() - t0) / 10)
+        peak = 2 * n**3 / best
+        how = ("jnp float32 matmul 8192² (default precision) and a 1 GiB jnp add into its donated input, on the "
+               "GPU; best of 5 × 10")
     else:
         x = np.ones(64 * 2**20, np.float32)  # 256 MiB
         y = np.empty_like(x)
