@@ -74,7 +74,7 @@ import numpy as np
 from mujoco import mjx
 
 from jaxnae import atomic, intercept
-from sims import aero, objects, throws, ur5
+from sims import aero, free_body, objects, throws, ur5
 
 FRAME_HZ = throws.FRAME_HZ
 FRAME_DT = 1.0 / FRAME_HZ
@@ -233,12 +233,16 @@ def build(name: str, config: CatchConfig = CatchConfig(), ranges: throws.Ranges 
 def physics_frame(model: mjx.Model, params: aero.AeroParams, d: mjx.Data, ctrl=None) -> mjx.Data:
     """One 120 Hz frame: SUBSTEPS MJX steps, the object's fluid wrench (``sims.aero``) set in
     ``xfrc_applied`` before each (held over the step, as MuJoCo C evaluates its fluid model once per
-    implicitfast step). ``ctrl``: (6,) joint velocity commands, rad/s (None for the object-only model)."""
+    implicitfast step), with the torque that steps its gyroscopic term implicitly (``sims.free_body``: MJX's
+    implicitfast steps it explicitly, which spins a tumbling object up). ``ctrl``: (6,) joint velocity commands, rad/s (None for the object-only model)."""
     if ctrl is not None:
         d = d.replace(ctrl=ctrl)
 
     def sub(d, _):
         wrench = aero.free_body_wrench(params, d.qpos[:7], d.qvel[:6])
+        gyro = free_body.implicit_gyroscopic_torque(model.body_inertia[1], model.body_iquat[1], d.qpos[:7],
+                                                    d.qvel[:6], wrench[3:], model.opt.timestep)
+        wrench = wrench.at[3:].add(gyro)
         return mjx.step(model, d.replace(xfrc_applied=d.xfrc_applied.at[1].set(wrench))), None
 
     d, _ = jax.lax.scan(sub, d, None, length=SUBSTEPS)
