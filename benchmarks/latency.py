@@ -293,35 +293,36 @@ def torch_rows(batch: int, device: str, history: int, warmup: int, calls: int, b
              "horizon_steps": HORIZON, **percentiles(times), "part": "step", "calls": _count(times)}]
 
 
+def _best_per_call(call, carry, passes: int = 5, calls: int = 10):
+    """(seconds per call, carry): the best over ``passes`` of ``calls`` chained ``carry = call(carry)`` on the
+    device, dispatched back to back and synchronised once per pass."""
+    best = np.inf
+    for _ in range(passes):
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            carry = call(carry)
+        carry.block_until_ready()
+        best = min(best, (time.perf_counter() - t0) / calls)
+    return best, carry
+
+
 def measure_machine(device: str) -> dict:
     """Memory bandwidth (GB/s, array copy) and float32 matmul rate (GFLOP/s) of this machine."""
     if device == "gpu":
         dev = jax.devices("gpu")[0]
-        # the add writes into its donated input: without donation every call allocates a fresh 1 GiB buffer, and
-        # with XLA_PYTHON_CLIENT_PREALLOCATE=false (the device scripts') that allocation, not the copy, was timed
-        # (320 GB/s on an H100 until session 57)
+        # the add writes into its donated input (no fresh 1 GiB buffer a call) and the best of five passes counts:
+        # the single timed pass used until session 57, whose first calls still grew the allocator, read 320 GB/s
+        # on an H100 and 415 GB/s on an H200 whose later passes read 3.9 TB/s
         add = jax.jit(lambda a: a + 1.0, donate_argnums=0)
         x = add(jax.device_put(jnp.ones(256 * 2**20, jnp.float32), dev))  # 1 GiB
         x.block_until_ready()
-        best = np.inf
-        for _ in range(5):
-            t0 = time.perf_counter()
-            for _ in range(10):
-                x = add(x)
-            x.block_until_ready()
-            best = min(best, (time.perf_counter() - t0) / 10)
+        best, x = _best_per_call(add, x)
         bw = 2 * x.nbytes / best
         n = 8192
         a = jax.device_put(jnp.ones((n, n), jnp.float32), dev)
         mm = jax.jit(lambda a: a @ a)
         mm(a).block_until_ready()
-        best = np.inf
-        for _ in range(5):
-            t0 = time.perf_counter()
-            for _ in range(10):
-                z = mm(a)
-            z.block_until_ready()
-            best = min(best, (time.perf_counter() - t0) / 10)
+        best, _ = _best_per_call(lambda _: mm(a), a)
         peak = 2 * n**3 / best
         how = ("jnp float32 matmul 8192² (default precision) and a 1 GiB jnp add into its donated input, on the "
                "GPU; best of 5 × 10")
