@@ -172,20 +172,20 @@ def predict_from(params: NAEDFParams, config: FilterConfig, filtered: kalman.Gau
     lead = _lead(config)
     step_dts = jnp.take(dts, jnp.clip(k + jnp.arange(steps), 0, n - 1))  # dt into frame k+1+j
     run = nae.rollout_from(params.nae, forced, k, dts, steps + lead, unroll)  # row j: NAE's step from frame k + j
-
-    def body(belief, inputs):
-        dt, acc, hidden = inputs
-        belief = _filter_step(params, config, belief, dt, acc, hidden)
-        return belief, belief
-
     start = jax.tree.map(lambda x: x[k], filtered)
     if config.nae_start:
         start = start._replace(mean=start.mean.at[:6].set(forced.start[k, :6]))
-    accelerations, hiddens = run.state[lead:, 6:9], run.hidden[lead:]
+    # every step's A, R_t and z at once, outside the sequential filter: the loop keeps only the recursion
+    transitions = jax.vmap(kalman.constant_acceleration_transition)(step_dts)
+    noises = jax.vmap(lambda h: measurement_noise(params, config, h))(run.hidden[lead:])
+    accelerations, q = run.state[lead:, 6:9], process_noise(params, config)
     if parallel:
-        beliefs = kalman.parallel_filter(
-            start, jax.vmap(kalman.constant_acceleration_transition)(step_dts), process_noise(params, config),
-            accelerations, _ACC, jax.vmap(lambda h: measurement_noise(params, config, h))(hiddens))
+        beliefs = kalman.parallel_filter(start, transitions, q, accelerations, _ACC, noises)
     else:
-        _, beliefs = jax.lax.scan(body, start, (step_dts, accelerations, hiddens), unroll=unroll)
+        def body(belief, inputs):
+            a, z, r = inputs
+            belief = kalman.update(kalman.predict(belief, a, q), z, _ACC, r)[0]
+            return belief, belief
+
+        _, beliefs = jax.lax.scan(body, start, (transitions, accelerations, noises), unroll=unroll)
     return beliefs._replace(cov=beliefs.cov * config.cov_scale)
