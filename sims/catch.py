@@ -234,7 +234,8 @@ def physics_frame(model: mjx.Model, params: aero.AeroParams, d: mjx.Data, ctrl=N
     """One 120 Hz frame: SUBSTEPS MJX steps, the object's fluid wrench (``sims.aero``) set in
     ``xfrc_applied`` before each (held over the step, as MuJoCo C evaluates its fluid model once per
     implicitfast step), with the torque that steps its gyroscopic term implicitly (``sims.free_body``: MJX's
-    implicitfast steps it explicitly, which spins a tumbling object up). ``ctrl``: (6,) joint velocity commands, rad/s (None for the object-only model)."""
+    implicitfast steps it explicitly, which spins a tumbling object up). ``ctrl``: (6,) joint velocity commands,
+    rad/s (None for the object-only model)."""
     if ctrl is not None:
         d = d.replace(ctrl=ctrl)
 

@@ -47,8 +47,8 @@ def test_correction_gives_the_implicit_step():
 
 def _spin(model_xml, w0, fluid, frames):
     """Rotational energy and world angular momentum of a free object spun at w0 rad/s (a fixed random axis),
-    after ``frames`` 120 Hz frames: MuJoCo C implicitfast (its own ellipsoid fluid) and catch.physics_frame
-    on MJX with and without the correction."""
+    after ``frames`` 120 Hz frames, over their start values: MuJoCo C implicitfast (its own ellipsoid fluid,
+    "C") and catch.physics_frame on MJX ("mjx")."""
     wdir = np.random.default_rng(0).normal(size=3)
     wdir /= np.linalg.norm(wdir)
     m = mujoco.MjModel.from_xml_string(model_xml)
@@ -76,8 +76,8 @@ def _spin(model_xml, w0, fluid, frames):
                                     wind=np.zeros(3))
     mx = mujoco.mjx.put_model(m)
     run = jax.jit(lambda dx: jax.lax.fori_loop(0, frames, lambda _, c: catch.physics_frame(mx, params, c), dx))
-    out["mjx"] = stats(*(np.asarray(x, np.float64) for x in (lambda r: (r.qpos, r.qvel))(
-        run(mujoco.mjx.put_data(m, start(m))))))
+    dx = run(mujoco.mjx.put_data(m, start(m)))
+    out["mjx"] = stats(np.asarray(dx.qpos, np.float64), np.asarray(dx.qvel, np.float64))
     return {k: (e / e0, l / l0) for k, (e, l) in out.items()}
 
 
