@@ -81,15 +81,16 @@ def test_stream_equals_offline_predictor_float64(kind, measured_start, start_win
             assert np.max(np.abs(np.asarray(outs.state[:, :3]) - np.asarray(p))) > 1e-4  # the two differ
 
 
-@pytest.mark.parametrize("kind", ["nae", "nae_df"])
-def test_stream_in_the_throws_own_frame_equals_offline_float64(kind):
+@pytest.mark.parametrize("kind,start_window", [("nae", 8), ("nae_df", 8), ("nae_df", 4)])
+def test_stream_in_the_throws_own_frame_equals_offline_float64(kind, start_window):
     """A model in the throw's own frame (canonical_frames = 9): no estimate for frames 0..7, then, after the replay
     at frame 8, the offline predictor on frames 0..k, in the room's frame; the second of two throws in one stream
-    (another place, the other way along z) gets a frame of its own."""
+    (another place, the other way along z) gets a frame of its own. A 4-frame start is the shipped Paige and
+    Bamboo NAE-DF's (a start window shorter than the frame's first frames)."""
     from jaxnae.augment import rotation_about_y
 
     with jax.enable_x64(True):
-        params, config = _small_model(kind, start_window=8, canonical_frames=9)
+        params, config = _small_model(kind, start_window=start_window, canonical_frames=9)
         t1, p1 = _throw(seed=3)
         t2, p2 = _throw(seed=4)
         p2 = p2 @ np.asarray(rotation_about_y(2.8)).T + np.array([1.5, 0.0, -2.0])
